@@ -1,0 +1,166 @@
+"""The MoTo cost terms (Eq. 3, 6-9) as plain functions of batched configurations.
+
+A term is any function ``(q, ctx) -> (...)`` with ``q`` (..., dof); :func:`compose` adds named
+terms the way optax chains transformations and returns ``(total, terms)``. Weights, targets,
+thresholds and the start pose are traced values, so changing them never recompiles.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+from typing import Any, NamedTuple
+
+import jax
+import jax.numpy as jnp
+from motojax.kernels import field as field_lib
+
+Term = Callable[[jax.Array, "Context"], jax.Array]
+
+
+class Context(NamedTuple):
+    """What a cost term may read besides ``q``.
+
+    target: (3,) target keypoint TK, world frame.
+    start: (dof,) configuration the motion starts from (the smoothness reference).
+    arm: () int index of the arm keypoint that must touch TK.
+    field: the scene's distance field.
+    point_radii: (N_q,) radius of each query point (0 for surface points).
+    kinematics: q (..., dof) -> Kinematics(keypoints, keypoint_rot, points, base).
+    arm_groups: static tuple of index tuples into q, one per arm (Eq. 8 sums their norms).
+    kin: the kinematics of the ``q`` being evaluated, filled in by :func:`compose` so that
+        forward kinematics runs once however many terms read it.
+    extra: any user data a custom term needs (a pytree), else None.
+    """
+
+    target: jax.Array
+    start: jax.Array
+    arm: jax.Array
+    field: field_lib.Field
+    point_radii: jax.Array
+    kinematics: Callable[[jax.Array], Any]
+    arm_groups: tuple[tuple[int, ...], ...]
+    kin: Any = None
+    extra: Any = None
+
+
+def kinematics_of(q: jax.Array, ctx: Context):
+    """The kinematics of ``q``: the cached ones from :func:`compose`, else computed now."""
+    return ctx.kin if ctx.kin is not None else ctx.kinematics(q)
+
+
+def safe_norm(x: jax.Array, axis: int = -1) -> jax.Array:
+    """Euclidean norm with a zero (not NaN) gradient at the origin."""
+    s = jnp.sum(x * x, axis=axis)
+    pos = s > 0.0
+    return jnp.where(pos, jnp.sqrt(jnp.where(pos, s, 1.0)), 0.0)
+
+
+def wrap_angle(a: jax.Array) -> jax.Array:
+    """Angle wrapped to (-pi, pi]."""
+    return jnp.pi - jnp.mod(jnp.pi - a, 2.0 * jnp.pi)
+
+
+def active_keypoint(q: jax.Array, ctx: Context) -> jax.Array:
+    """(..., 3) the arm keypoint AK of the arm that must touch TK."""
+    kp = kinematics_of(q, ctx).keypoints  # (..., K, 3)
+    return jnp.take(kp, ctx.arm, axis=-2)
+
+
+def keypoint_distance(weight: float | jax.Array = 1.0) -> Term:
+    """Eq. 3: ||P^T - P^A(q)||, the distance from the arm keypoint to the target keypoint."""
+
+    def term(q, ctx):
+        return weight * safe_norm(active_keypoint(q, ctx) - ctx.target)
+
+    return term
+
+
+def collision(eps0: float | jax.Array = 0.05, weight: float | jax.Array = 1.0) -> Term:
+    """Eq. 7: sum_j max(0, eps0 - D(q_j, P)) over the robot's query points (sphere radius off)."""
+
+    def term(q, ctx):
+        pts = kinematics_of(q, ctx).points  # (..., N_q, 3)
+        d = field_lib.sample(ctx.field, pts) - ctx.point_radii
+        return weight * jnp.sum(jax.nn.relu(eps0 - d), axis=-1)
+
+    return term
+
+
+def smoothness(weight: float | jax.Array = 1.0, reference: jax.Array | None = None) -> Term:
+    """Eq. 8: ||d base||_2 + sum over arms ||d arm||_2 between ``reference`` (default the start)
+    and ``q``; the yaw difference is wrapped, so yaw and yaw + 2 pi are the same pose."""
+
+    def term(q, ctx):
+        ref = ctx.start if reference is None else reference
+        dq = q - ref
+        d_base = jnp.concatenate([dq[..., :2], wrap_angle(dq[..., 2:3])], axis=-1)
+        cost = safe_norm(d_base)
+        for group in ctx.arm_groups:
+            cost = cost + safe_norm(dq[..., jnp.array(group)])
+        return weight * cost
+
+    return term
+
+
+def margin(
+    r_min: float | jax.Array, r_max: float | jax.Array, weight: float | jax.Array = 1.0
+) -> Term:
+    """Eq. 9: |(r_min + r_max)/2 - r|, r the horizontal keypoint-to-base-centre distance."""
+
+    def term(q, ctx):
+        kin = kinematics_of(q, ctx)
+        r = safe_norm(active_keypoint(q, ctx)[..., :2] - kin.base[..., :2])
+        return weight * jnp.abs(0.5 * (r_min + r_max) - r)
+
+    return term
+
+
+def compose(**terms: Term) -> Callable[[jax.Array, Context], tuple[jax.Array, dict]]:
+    """Sum named terms: ``objective(q, ctx) -> (total (...), {name: (...)})``.
+
+    Forward kinematics runs once per call and is shared by every term through ``ctx.kin``.
+    """
+    if not terms:
+        raise ValueError("compose needs at least one term")
+    for name, fn in terms.items():
+        if not callable(fn):
+            raise ValueError(f"term {name!r} must be a function (q, ctx) -> array, got {fn!r}")
+
+    def objective(q, ctx):
+        if ctx.kin is None:
+            ctx = ctx._replace(kin=ctx.kinematics(q))
+        values = {name: fn(q, ctx) for name, fn in terms.items()}
+        total = sum(values.values())
+        return total, values
+
+    return objective
+
+
+class Weights(NamedTuple):
+    """Weights of the four MoTo terms (traced leaves)."""
+
+    keypoint: jax.Array
+    collision: jax.Array
+    smoothness: jax.Array
+    margin: jax.Array
+
+
+class Params(NamedTuple):
+    """Traced scalars of the default objective."""
+
+    weights: Weights
+    eps0: jax.Array
+    r_min: jax.Array
+    r_max: jax.Array
+
+
+def moto(params: Params, extra_terms: dict[str, Term] | None = None):
+    """The default objective: the four MoTo terms with traced ``params``, plus user terms."""
+    w = params.weights
+    return compose(
+        keypoint=keypoint_distance(w.keypoint),
+        collision=collision(params.eps0, w.collision),
+        smoothness=smoothness(w.smoothness),
+        margin=margin(params.r_min, params.r_max, w.margin),
+        **(extra_terms or {}),
+    )

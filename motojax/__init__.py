@@ -1,0 +1,1 @@
+"""motojax: a JAX-accelerated batch docking solver for mobile manipulation."""

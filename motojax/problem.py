@@ -1,0 +1,203 @@
+"""Typed inputs and outputs: DockingProblem, SolverConfig, DockingResult.
+
+Validation happens here, once, on the host: a bad value raises ``ValueError`` naming the field and
+the value. Inside the compiled solver nothing raises.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Mapping, Sequence
+from dataclasses import dataclass, field
+from typing import Any
+
+import numpy as np
+
+DEFAULT_WEIGHTS = {"keypoint": 10.0, "collision": 10.0, "smoothness": 0.02, "margin": 1.0}
+
+
+def as_point(name: str, value: Any) -> np.ndarray:
+    """(3,) finite float array, or ValueError naming ``name``."""
+    try:
+        arr = np.asarray(value, dtype=np.float64)
+    except (TypeError, ValueError) as err:
+        raise ValueError(f"{name} must be 3 finite numbers (x, y, z), got {value!r}") from err
+    if arr.shape != (3,) or not np.all(np.isfinite(arr)):
+        raise ValueError(f"{name} must be 3 finite numbers (x, y, z), got {value!r}")
+    return arr
+
+
+def _positive(name: str, value: Any, allow_zero: bool = False) -> float:
+    ok = isinstance(value, int | float | np.floating | np.integer) and math.isfinite(value)
+    if not ok or value < 0 or (value == 0 and not allow_zero):
+        bound = ">= 0" if allow_zero else "> 0"
+        raise ValueError(f"{name} must be a finite number {bound}, got {value!r}")
+    return float(value)
+
+
+def _count(name: str, value: Any, minimum: int = 1) -> int:
+    if not isinstance(value, int | np.integer) or isinstance(value, bool) or value < minimum:
+        raise ValueError(f"{name} must be an int >= {minimum}, got {value!r}")
+    return int(value)
+
+
+@dataclass(frozen=True)
+class DockingProblem:
+    """One docking problem.
+
+    target: (3,) target keypoint TK (m, world frame, z up).
+    start: (dof,) configuration the robot starts from; None = the robot's home at the origin.
+    arm: which arm touches TK (name or index); None = try every arm, keep the best feasible one.
+    arm_offset: (3,) arm keypoint offset in the keypoint-site frame (a held tool's tip, a point
+        seen by a wrist camera); None = the site itself (empty gripper).
+    """
+
+    target: Any
+    start: Any = None
+    arm: str | int | None = None
+    arm_offset: Any = None
+
+    def __post_init__(self):
+        object.__setattr__(self, "target", as_point("target", self.target))
+        if self.start is not None:
+            start = np.asarray(self.start, dtype=np.float64)
+            if start.ndim != 1 or not np.all(np.isfinite(start)):
+                raise ValueError(f"start must be a 1-D finite configuration, got {self.start!r}")
+            object.__setattr__(self, "start", start)
+        if self.arm_offset is not None:
+            object.__setattr__(self, "arm_offset", as_point("arm_offset", self.arm_offset))
+
+
+@dataclass(frozen=True)
+class SolverConfig:
+    """Solver settings. Shape-fixing fields (counts) are static; the rest are traced values, so
+    changing them between solves does not recompile.
+
+    eps0: collision safety margin (m), Eq. 7.  reach_tol: keypoint reach tolerance (m).
+    search_radius: half-width of the base search window around the target (m).
+    r_min, r_max: arm-margin bounds (m), Eq. 9; None = the robot's own.
+    weights: per-term weights (keypoint, collision, smoothness, margin).
+    num_chains x proposals_per_chain: proposals evaluated per annealing step.
+    max_steps, patience, tol: stopping rules (the solver always ends).
+    trajectory_steps (T), max_base_step (m, rad), max_joint_step (rad or m): Algorithm 1.
+    """
+
+    eps0: float = 0.05
+    reach_tol: float = 0.02
+    search_radius: float = 1.5
+    r_min: float | None = None
+    r_max: float | None = None
+    weights: Mapping[str, float] = field(default_factory=lambda: dict(DEFAULT_WEIGHTS))
+    num_chains: int = 64
+    proposals_per_chain: int = 64
+    max_steps: int = 60
+    patience: int = 15
+    tol: float = 1e-4
+    local_every: int = 10
+    local_steps: int = 30
+    local_chains: int = 8
+    trajectory_steps: int = 24
+    max_base_step: float = 0.15
+    max_joint_step: float = 0.25
+
+    def __post_init__(self):
+        _positive("eps0", self.eps0, allow_zero=True)
+        _positive("reach_tol", self.reach_tol)
+        _positive("search_radius", self.search_radius)
+        _positive("max_base_step", self.max_base_step)
+        _positive("max_joint_step", self.max_joint_step)
+        _positive("tol", self.tol, allow_zero=True)
+        for name in ("r_min", "r_max"):
+            if getattr(self, name) is not None:
+                _positive(name, getattr(self, name), allow_zero=True)
+        if self.r_min is not None and self.r_max is not None and self.r_min > self.r_max:
+            raise ValueError(f"r_min must be <= r_max, got r_min={self.r_min}, r_max={self.r_max}")
+        weights = dict(DEFAULT_WEIGHTS)
+        for key, value in dict(self.weights).items():
+            if key not in DEFAULT_WEIGHTS:
+                raise ValueError(f"weights: unknown term {key!r}; terms: {list(DEFAULT_WEIGHTS)}")
+            weights[key] = _positive(f"weights[{key!r}]", value, allow_zero=True)
+        object.__setattr__(self, "weights", weights)
+        for name in ("num_chains", "proposals_per_chain", "max_steps", "patience"):
+            _count(name, getattr(self, name))
+        for name in ("local_every", "local_chains", "trajectory_steps"):
+            _count(name, getattr(self, name))
+        _count("local_steps", self.local_steps, minimum=0)
+        if self.local_chains > self.num_chains:
+            raise ValueError(
+                f"local_chains must be <= num_chains ({self.num_chains}), got {self.local_chains}"
+            )
+
+    def margin_bounds(self, robot) -> tuple[float, float]:
+        """(r_min, r_max): the config's, else the robot's; checked for order."""
+        r_min = robot.r_min if self.r_min is None else self.r_min
+        r_max = robot.r_max if self.r_max is None else self.r_max
+        if r_min > r_max:
+            raise ValueError(f"r_min must be <= r_max, got r_min={r_min}, r_max={r_max}")
+        return r_min, r_max
+
+
+@dataclass
+class DockingResult:
+    """The answer to one docking problem (NumPy arrays and Python numbers).
+
+    q: (dof,) docking configuration; base: (3,) x, y, yaw; arm: (dof - 3,) arm joints.
+    arm_name: the arm that touches TK.  keypoint: (3,) its keypoint at ``q``.
+    reach_error: ||TK - AK|| (m).  clearance: minimum scene distance over the robot's dense
+    verification points (m).  radius: horizontal keypoint-to-base distance (m).
+    feasible: reach_error <= reach_tol, clearance >= eps0 and r_min <= radius <= r_max (and
+    every trajectory waypoint clear).  reason: which criterion failed and by how much ("" when
+    feasible).  terms: each cost term at ``q``.  cost: their sum.
+    trajectory: (T+1, dof) from the start to ``q``.  stats: evaluations, steps, seconds,
+    compile_seconds.
+    """
+
+    q: np.ndarray
+    base: np.ndarray
+    arm: np.ndarray
+    arm_name: str
+    keypoint: np.ndarray
+    target: np.ndarray
+    reach_error: float
+    clearance: float
+    radius: float
+    feasible: bool
+    reason: str
+    terms: dict[str, float]
+    cost: float
+    trajectory: np.ndarray
+    stats: dict[str, Any]
+
+    def to_dict(self) -> dict[str, Any]:
+        """JSON-ready dictionary."""
+        out = {}
+        for key, value in self.__dict__.items():
+            out[key] = value.tolist() if isinstance(value, np.ndarray) else value
+        return out
+
+    def summary(self) -> str:
+        """A short human-readable table."""
+        rows = [
+            ("feasible", f"{self.feasible}" + (f"  ({self.reason})" if self.reason else "")),
+            ("arm", self.arm_name),
+            ("base x, y, yaw", np.array2string(self.base, precision=3)),
+            ("arm joints", np.array2string(self.arm, precision=3)),
+            ("reach error", f"{self.reach_error * 100:.2f} cm"),
+            ("clearance", f"{self.clearance * 100:.2f} cm"),
+            ("radius (margin)", f"{self.radius:.3f} m"),
+            ("cost", f"{self.cost:.4f}"),
+            ("solve time", f"{self.stats.get('seconds', float('nan')):.3f} s"),
+        ]
+        width = max(len(k) for k, _ in rows)
+        return "\n".join(f"{k:<{width}}  {v}" for k, v in rows)
+
+
+def as_targets(targets: Sequence | np.ndarray) -> np.ndarray:
+    """(B, 3) finite targets, or ValueError naming the shape."""
+    arr = np.asarray(targets, dtype=np.float64)
+    if arr.ndim != 2 or arr.shape[1] != 3 or arr.shape[0] == 0:
+        raise ValueError(f"targets must have shape (B, 3) with B >= 1, got shape {arr.shape}")
+    bad = ~np.all(np.isfinite(arr), axis=1)
+    if bad.any():
+        raise ValueError(f"targets must be finite; rows {np.flatnonzero(bad).tolist()} are not")
+    return arr
