@@ -1,1 +1,19 @@
-"""motojax: a JAX-accelerated batch docking solver for mobile manipulation."""
+"""motojax: a JAX-accelerated batch docking solver for mobile manipulation.
+
+The MoTo optimisation (CoRL 2025) as pure, batched JAX: find a base pose and arm joints such that
+the arm keypoint touches the target keypoint, the robot clears the scene, keeps its arm margin and
+moves smoothly from where it starts.
+"""
+
+from motojax import costs
+from motojax.problem import DockingProblem, DockingResult, SolverConfig
+from motojax.robot import Robot, load_robot
+
+__all__ = [
+    "DockingProblem",
+    "DockingResult",
+    "Robot",
+    "SolverConfig",
+    "costs",
+    "load_robot",
+]
