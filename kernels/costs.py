@@ -75,13 +75,23 @@ def keypoint_distance(weight: float | jax.Array = 1.0) -> Term:
     return term
 
 
-def collision(eps0: float | jax.Array = 0.05, weight: float | jax.Array = 1.0) -> Term:
-    """Eq. 7: sum_j max(0, eps0 - D(q_j, P)) over the robot's query points (sphere radius off)."""
+def collision(
+    eps0: float | jax.Array = 0.05,
+    weight: float | jax.Array = 1.0,
+    contact_radius: float | jax.Array = 0.0,
+) -> Term:
+    """Eq. 7: sum_j max(0, eps0 - D(q_j, P)) over the robot's query points (minus their radii).
+
+    Query points within ``contact_radius`` of the target are left out: the arm keypoint must
+    touch TK, which lies on a scene surface, so the gripper around it is near the scene by
+    design. ``contact_radius=0`` is the paper's term exactly.
+    """
 
     def term(q, ctx):
         pts = kinematics_of(q, ctx).points  # (..., N_q, 3)
         d = field_lib.sample(ctx.field, pts) - ctx.point_radii
-        return weight * jnp.sum(jax.nn.relu(eps0 - d), axis=-1)
+        away = safe_norm(pts - ctx.target) > contact_radius
+        return weight * jnp.sum(jnp.where(away, jax.nn.relu(eps0 - d), 0.0), axis=-1)
 
     return term
 
@@ -152,6 +162,7 @@ class Params(NamedTuple):
     eps0: jax.Array
     r_min: jax.Array
     r_max: jax.Array
+    contact_radius: jax.Array
 
 
 def moto(params: Params, extra_terms: dict[str, Term] | None = None):
@@ -159,7 +170,7 @@ def moto(params: Params, extra_terms: dict[str, Term] | None = None):
     w = params.weights
     return compose(
         keypoint=keypoint_distance(w.keypoint),
-        collision=collision(params.eps0, w.collision),
+        collision=collision(params.eps0, w.collision, params.contact_radius),
         smoothness=smoothness(w.smoothness),
         margin=margin(params.r_min, params.r_max, w.margin),
         **(extra_terms or {}),

@@ -27,26 +27,31 @@ class Field(NamedTuple):
     far: jnp.ndarray
 
 
-_CORNERS = jnp.array(
-    [[i, j, k] for i in (0, 1) for j in (0, 1) for k in (0, 1)], dtype=jnp.int32
-)  # (8, 3)
-
-
 def sample(field: Field, p_world: jnp.ndarray) -> jnp.ndarray:
     """Trilinear distance at points ``p_world`` (..., 3) -> (...,), in metres.
 
-    One gather of the eight cell corners through flat indices (measured faster on the CPU than
-    eight separate gathers). Outside the grid the result is ``field.far``.
+    Eight scalar gathers from the flattened grid at a base index plus constant corner offsets.
+    Measured on a 2-core CPU (128 coherent points per candidate): 640k candidates/s, against 98k/s
+    for one gather of an (..., 8) index array and 1.1M/s for a single nearest-voxel read; XLA's
+    CPU gather is fast for scalar rows and slow for multi-element index batches.
+    Outside the grid the result is ``field.far``.
     """
-    shape = jnp.array(field.values.shape, dtype=jnp.int32)
+    nx, ny, nz = field.values.shape
     u = (p_world - field.origin) / field.voxel_size  # (..., 3) in voxel units
-    inside = jnp.all((u >= 0.0) & (u <= (shape - 1).astype(u.dtype)), axis=-1)
-    i0 = jnp.clip(jnp.floor(u).astype(jnp.int32), 0, shape - 2)
-    frac = jnp.clip(u - i0.astype(u.dtype), 0.0, 1.0)  # (..., 3)
-    corners = i0[..., None, :] + _CORNERS  # (..., 8, 3)
-    strides = jnp.array([shape[1] * shape[2], shape[2], 1], dtype=jnp.int32)
-    flat = jnp.sum(corners * strides, axis=-1)  # (..., 8)
-    v = field.values.reshape(-1)[flat]  # (..., 8)
-    w = jnp.where(_CORNERS == 1, frac[..., None, :], 1.0 - frac[..., None, :])  # (..., 8, 3)
-    d = jnp.sum(v * jnp.prod(w, axis=-1), axis=-1)
+    upper = jnp.array([nx - 1, ny - 1, nz - 1], dtype=u.dtype)
+    inside = jnp.all((u >= 0.0) & (u <= upper), axis=-1)
+    i0 = jnp.clip(jnp.floor(u), 0.0, upper - 1.0)
+    frac = jnp.clip(u - i0, 0.0, 1.0)
+    i0 = i0.astype(jnp.int32)
+    base = (i0[..., 0] * ny + i0[..., 1]) * nz + i0[..., 2]
+    flat = field.values.reshape(-1)
+    fx, fy, fz = frac[..., 0], frac[..., 1], frac[..., 2]
+    d = 0.0
+    for i in (0, 1):
+        wx = fx if i else 1.0 - fx
+        for j in (0, 1):
+            wxy = wx * (fy if j else 1.0 - fy)
+            for k in (0, 1):
+                w = wxy * (fz if k else 1.0 - fz)
+                d = d + w * flat[base + (i * ny + j) * nz + k]
     return jnp.where(inside, d, field.far)

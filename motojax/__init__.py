@@ -5,15 +5,24 @@ the arm keypoint touches the target keypoint, the robot clears the scene, keeps 
 moves smoothly from where it starts.
 """
 
-from motojax import costs
+from motojax import costs, keypoints, scenes
 from motojax.problem import DockingProblem, DockingResult, SolverConfig
 from motojax.robot import Robot, load_robot
+from motojax.scene import Scene
+from motojax.solver import evaluate, solve, solve_batch, solve_sequence
 
 __all__ = [
     "DockingProblem",
     "DockingResult",
     "Robot",
+    "Scene",
     "SolverConfig",
     "costs",
+    "evaluate",
+    "keypoints",
     "load_robot",
+    "scenes",
+    "solve",
+    "solve_batch",
+    "solve_sequence",
 ]

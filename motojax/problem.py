@@ -74,6 +74,8 @@ class SolverConfig:
     changing them between solves does not recompile.
 
     eps0: collision safety margin (m), Eq. 7.  reach_tol: keypoint reach tolerance (m).
+    contact_radius: robot points within this distance of the target are the contact region,
+        left out of the collision cost and of the clearance (0 = the paper's Eq. 7 exactly).
     search_radius: half-width of the base search window around the target (m).
     r_min, r_max: arm-margin bounds (m), Eq. 9; None = the robot's own.
     weights: per-term weights (keypoint, collision, smoothness, margin).
@@ -83,6 +85,7 @@ class SolverConfig:
     """
 
     eps0: float = 0.05
+    contact_radius: float = 0.1
     reach_tol: float = 0.02
     search_radius: float = 1.5
     r_min: float | None = None
@@ -90,18 +93,21 @@ class SolverConfig:
     weights: Mapping[str, float] = field(default_factory=lambda: dict(DEFAULT_WEIGHTS))
     num_chains: int = 64
     proposals_per_chain: int = 64
-    max_steps: int = 60
-    patience: int = 15
+    max_steps: int = 40
+    patience: int = 10
     tol: float = 1e-4
     local_every: int = 10
     local_steps: int = 30
     local_chains: int = 8
+    initial_temp: float = 50.0
+    waypoint_proposals: int = 256
     trajectory_steps: int = 24
     max_base_step: float = 0.15
     max_joint_step: float = 0.25
 
     def __post_init__(self):
         _positive("eps0", self.eps0, allow_zero=True)
+        _positive("contact_radius", self.contact_radius, allow_zero=True)
         _positive("reach_tol", self.reach_tol)
         _positive("search_radius", self.search_radius)
         _positive("max_base_step", self.max_base_step)
@@ -120,7 +126,9 @@ class SolverConfig:
         object.__setattr__(self, "weights", weights)
         for name in ("num_chains", "proposals_per_chain", "max_steps", "patience"):
             _count(name, getattr(self, name))
-        for name in ("local_every", "local_chains", "trajectory_steps"):
+        _positive("initial_temp", self.initial_temp)
+        _count("local_chains", self.local_chains, minimum=0)
+        for name in ("local_every", "trajectory_steps", "waypoint_proposals"):
             _count(name, getattr(self, name))
         _count("local_steps", self.local_steps, minimum=0)
         if self.local_chains > self.num_chains:

@@ -1,0 +1,530 @@
+"""Docking solvers: ``solve``, ``solve_batch``, ``solve_sequence`` and ``evaluate``.
+
+One compiled program per (robot, static settings, scene grid shape, batch size) does the whole
+job for a batch of problems: vectorised dual annealing over base pose and arm joints (the paper's
+Eq. 6 with the four MoTo terms), then Algorithm 1's waypoint trajectory from the start, then the
+verification of the answer with the robot's dense check points. Everything that changes between
+problems without changing shapes (targets, starts, weights, thresholds, the field's values) is
+traced, so a second solve of the same shapes does not recompile.
+"""
+
+from __future__ import annotations
+
+import time
+import weakref
+from collections.abc import Sequence
+from dataclasses import dataclass
+from functools import partial
+from typing import Any, NamedTuple
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from motojax import anneal
+from motojax.kernels import costs
+from motojax.kernels import field as field_lib
+from motojax.problem import DockingProblem, DockingResult, SolverConfig, as_targets
+from motojax.robot import Robot, horizontal_radius
+from motojax.scene import Scene
+
+# ---------------------------------------------------------------------- traced and static inputs
+
+
+class _Problem(NamedTuple):
+    """Traced inputs of one docking problem (one arm)."""
+
+    target: jax.Array  # (3,)
+    start: jax.Array  # (dof,)
+    arm: jax.Array  # () int32
+    offsets: jax.Array  # (K, 3)
+    lower: jax.Array  # (dof,) search box
+    upper: jax.Array  # (dof,)
+    params: costs.Params
+    reach_tol: jax.Array
+    step: jax.Array  # (dof,) per-waypoint step limits of Algorithm 1
+
+
+class _Answer(NamedTuple):
+    """Outputs of one solve, before they become a DockingResult."""
+
+    q: jax.Array
+    cost: jax.Array
+    terms: dict
+    keypoint: jax.Array
+    reach_error: jax.Array
+    clearance: jax.Array
+    closest_geom: jax.Array
+    radius: jax.Array
+    trajectory: jax.Array
+    waypoint_clearance: jax.Array
+    reached: jax.Array
+    steps: jax.Array
+    evaluations: jax.Array
+
+
+@dataclass(frozen=True)
+class _Static:
+    """Everything that fixes the compiled program (hashable)."""
+
+    anneal: anneal.AnnealConfig
+    trajectory_steps: int
+    waypoint_proposals: int
+    extra_terms: tuple[tuple[str, Any], ...] = ()
+
+
+def _static(config: SolverConfig, extra_terms) -> _Static:
+    return _Static(
+        anneal=anneal.AnnealConfig(
+            num_chains=config.num_chains,
+            proposals_per_chain=config.proposals_per_chain,
+            max_steps=config.max_steps,
+            patience=config.patience,
+            tol=config.tol,
+            initial_temp=config.initial_temp,
+            local_every=config.local_every,
+            local_steps=config.local_steps,
+            local_chains=config.local_chains,
+        ),
+        trajectory_steps=config.trajectory_steps,
+        waypoint_proposals=config.waypoint_proposals,
+        extra_terms=tuple(sorted((extra_terms or {}).items())),
+    )
+
+
+# ---------------------------------------------------------------------- the compiled core
+
+
+def _context(robot: Robot, fld: field_lib.Field, p: _Problem, start=None) -> costs.Context:
+    return costs.Context(
+        target=p.target,
+        start=p.start if start is None else start,
+        arm=p.arm,
+        field=fld,
+        point_radii=jnp.asarray(robot.query_radii),
+        kinematics=partial(robot.kinematics, offsets=p.offsets),
+        arm_groups=robot.arm_groups,
+    )
+
+
+def _objective(static: _Static, params: costs.Params):
+    return costs.moto(params, dict(static.extra_terms))
+
+
+def _dock_one(robot: Robot, static: _Static, key, fld, p: _Problem) -> _Answer:
+    """Anneal one problem, build its trajectory and verify the answer."""
+    k_anneal, k_traj = jax.random.split(key)
+    objective = _objective(static, p.params)
+    ctx = _context(robot, fld, p)
+
+    def fn(x):
+        return objective(x, ctx)[0]
+
+    x0 = jnp.clip(p.start, p.lower, p.upper)
+    res = anneal.run_fn(k_anneal, fn, p.lower, p.upper, static.anneal, x0=x0)
+    q = res.x.at[2].set(costs.wrap_angle(res.x[2]))
+    traj, wp_clear, reached, traj_evals = _trajectory(robot, static, k_traj, fld, p, q)
+    return _verify(robot, static, fld, p, q)._replace(
+        trajectory=traj,
+        waypoint_clearance=wp_clear,
+        reached=reached,
+        steps=res.steps,
+        evaluations=res.evaluations + traj_evals,
+    )
+
+
+def _verify(robot: Robot, static: _Static, fld, p: _Problem, q) -> _Answer:
+    """Every criterion of the answer at ``q``, with the dense check points for clearance."""
+    objective = _objective(static, p.params)
+    cost, terms = objective(q, _context(robot, fld, p))
+    kin = robot.kinematics(q, offsets=p.offsets)
+    ak = kin.keypoints[p.arm]
+    d = _clearances(robot, fld, p, q)
+    i = jnp.argmin(d)
+    zero = jnp.zeros((), jnp.int32)
+    return _Answer(
+        q=q,
+        cost=cost,
+        terms=terms,
+        keypoint=ak,
+        reach_error=costs.safe_norm(ak - p.target),
+        clearance=d[i],
+        closest_geom=jnp.asarray(robot.check_geom)[i],
+        radius=horizontal_radius(kin.keypoints, kin.base)[p.arm],
+        trajectory=q[None],
+        waypoint_clearance=d[i][None],
+        reached=jnp.ones((), bool),
+        steps=zero,
+        evaluations=zero,
+    )
+
+
+def _clearances(robot: Robot, fld, p: _Problem, q) -> jax.Array:
+    """(..., N_check) scene distance of the dense check points at ``q`` (..., dof); points in
+    the contact region around the target read as far."""
+    pts = robot.check_points(q)
+    d = field_lib.sample(fld, pts)
+    away = costs.safe_norm(pts - p.target) > p.params.contact_radius
+    return jnp.where(away, d, fld.far)
+
+
+def _trajectory(robot: Robot, static: _Static, key, fld, p: _Problem, goal):
+    """Algorithm 1: waypoints from ``p.start`` towards the docking pose ``goal``.
+
+    Each waypoint is the best of a batch of proposals confined to the box of ``p.step`` around
+    the previous waypoint (the straight step towards the goal is always one of them), scored by
+    keypoint + collision + margin + smoothness to the previous waypoint + progress to the goal.
+    Once the goal is within one step it is taken and kept: no jump exceeds the step limits.
+    Returns (T+1, dof) waypoints, (T+1,) their clearance, whether the goal was reached, evals.
+    """
+    n = static.waypoint_proposals
+    w = p.params.weights
+
+    def delta(a, b):  # b - a with the yaw difference wrapped
+        d = b - a
+        return d.at[..., 2].set(costs.wrap_angle(d[..., 2]))
+
+    def advance(prev, k):
+        ctx = _context(robot, fld, p, start=prev)
+        objective = costs.compose(
+            keypoint=costs.keypoint_distance(w.keypoint),
+            collision=costs.collision(p.params.eps0, w.collision, p.params.contact_radius),
+            margin=costs.margin(p.params.r_min, p.params.r_max, w.margin),
+            smoothness=costs.smoothness(w.smoothness),
+        )
+        to_goal = delta(prev, goal)
+        direct = prev + jnp.clip(to_goal, -p.step, p.step)
+        u = jax.random.uniform(k, (n - 1, prev.shape[0]), minval=-1.0, maxval=1.0)
+        cand = jnp.concatenate([direct[None], prev + u * p.step], axis=0)
+        cand = cand.at[:, 3:].set(jnp.clip(cand[:, 3:], p.lower[3:], p.upper[3:]))
+        total, _ = objective(cand, ctx)
+        progress = jnp.sum(jnp.abs(delta(cand, goal)) / p.step, axis=-1)
+        best = cand[jnp.argmin(total + w.keypoint * 0.1 * progress)]
+        arrived = jnp.all(jnp.abs(to_goal) <= p.step)
+        nxt = jnp.where(arrived, prev + to_goal, best)
+        return nxt, nxt
+
+    keys = jax.random.split(key, static.trajectory_steps)
+    last, path = jax.lax.scan(advance, p.start, keys)
+    traj = jnp.concatenate([p.start[None], path], axis=0)
+    traj = traj.at[:, 2].set(costs.wrap_angle(traj[:, 2]))
+    clear = jnp.min(_clearances(robot, fld, p, traj), axis=-1)
+    reached = jnp.all(jnp.abs(delta(last, goal)) <= 1e-5)
+    return traj, clear, reached, jnp.int32(static.trajectory_steps * n)
+
+
+@partial(jax.jit, static_argnames=("robot", "static"))
+def _dock_many(robot: Robot, static: _Static, keys, fld, problems: _Problem) -> _Answer:
+    """``_dock_one`` over a leading batch axis of keys and problems, one compiled call."""
+    return jax.vmap(lambda k, p: _dock_one(robot, static, k, fld, p))(keys, problems)
+
+
+@partial(jax.jit, static_argnames=("robot", "static"))
+def _evaluate_many(robot: Robot, static: _Static, fld, problem: _Problem, q):
+    objective = _objective(static, problem.params)
+    return objective(q, _context(robot, fld, problem))
+
+
+# ---------------------------------------------------------------------- host side
+
+
+def _params(robot: Robot, config: SolverConfig) -> costs.Params:
+    r_min, r_max = config.margin_bounds(robot)
+    w = config.weights
+    f32 = partial(np.asarray, dtype=np.float32)
+    return costs.Params(
+        weights=costs.Weights(*(f32(w[k]) for k in costs.Weights._fields)),
+        eps0=f32(config.eps0),
+        r_min=f32(r_min),
+        r_max=f32(r_max),
+        contact_radius=f32(config.contact_radius),
+    )
+
+
+def check_start(robot: Robot, start: Any) -> np.ndarray:
+    """(dof,) start configuration (home when None), validated against the robot's limits."""
+    if start is None:
+        return robot.home()
+    s = np.asarray(start, dtype=np.float64)
+    if s.shape != (robot.dof,) or not np.all(np.isfinite(s)):
+        raise ValueError(
+            f"start must be {robot.dof} finite numbers {list(robot.joint_names)}, "
+            f"got shape {s.shape}"
+        )
+    arm = slice(3, None)
+    bad = (s[arm] < robot.lower[arm] - 1e-6) | (s[arm] > robot.upper[arm] + 1e-6)
+    if bad.any():
+        j = 3 + int(np.flatnonzero(bad)[0])
+        raise ValueError(
+            f"start: joint {robot.joint_names[j]!r} = {s[j]:.4g} is outside its limits "
+            f"[{robot.lower[j]:.4g}, {robot.upper[j]:.4g}]"
+        )
+    return s.astype(np.float32)
+
+
+def _search_box(robot: Robot, target: np.ndarray, radius: float, pin_base: np.ndarray | None):
+    lower, upper = robot.lower.copy(), robot.upper.copy()
+    if pin_base is None:
+        lower[:2], upper[:2] = target[:2] - radius, target[:2] + radius
+    else:  # a window far below any tolerance keeps the box non-degenerate
+        lower[:3], upper[:3] = pin_base - 1e-4, pin_base + 1e-4
+    return lower, upper
+
+
+def _offsets(robot: Robot, arm_offset) -> np.ndarray:
+    off = np.zeros((robot.num_arms, 3), np.float32)
+    if arm_offset is not None:
+        off[:] = arm_offset
+    return off
+
+
+def _problem(robot, config, target, start, arm, arm_offset, pin_base=None) -> _Problem:
+    lower, upper = _search_box(robot, target, config.search_radius, pin_base)
+    step = np.full(robot.dof, config.max_joint_step, np.float32)
+    step[:3] = config.max_base_step
+    return _Problem(
+        target=np.asarray(target, np.float32),
+        start=np.asarray(start, np.float32),
+        arm=np.int32(arm),
+        offsets=_offsets(robot, arm_offset),
+        lower=lower,
+        upper=upper,
+        params=_params(robot, config),
+        reach_tol=np.float32(config.reach_tol),
+        step=step,
+    )
+
+
+def _stack(items: Sequence[_Problem]) -> _Problem:
+    return jax.tree.map(lambda *a: np.stack(a), *items)
+
+
+def _arms(robot: Robot, arm) -> list[int]:
+    index = robot.arm_index(arm)
+    return list(range(robot.num_arms)) if index is None else [index]
+
+
+_COMPILED: weakref.WeakKeyDictionary = weakref.WeakKeyDictionary()
+
+
+def _compiled(robot: Robot, static: _Static, *args):
+    """The compiled ``_dock_many`` for these static settings and argument shapes, and the
+    seconds spent compiling it now (0.0 when it was compiled before)."""
+    shapes = tuple((a.shape, a.dtype) for a in jax.tree.leaves(args))
+    per_robot = _COMPILED.setdefault(robot, {})
+    key = (static, jax.tree.structure(args), shapes)
+    if key in per_robot:
+        return per_robot[key], 0.0
+    t0 = time.perf_counter()
+    per_robot[key] = _dock_many.lower(robot, static, *args).compile()
+    return per_robot[key], time.perf_counter() - t0
+
+
+def compile_count(robot: Robot) -> int:
+    """How many docking programs have been compiled for ``robot`` in this process."""
+    return len(_COMPILED.get(robot, {}))
+
+
+def _run(robot, scene, config, problems: list[_Problem], seed: int, extra_terms):
+    """Solve a list of problems in one compiled call; returns host arrays and timings."""
+    static = _static(config, extra_terms)
+    keys = jax.random.split(jax.random.key(seed), len(problems))
+    batch = _stack(problems)
+    fn, compile_seconds = _compiled(robot, static, keys, scene.field, batch)
+    t0 = time.perf_counter()
+    out = jax.device_get(fn(keys, scene.field, batch))
+    return out, time.perf_counter() - t0, compile_seconds
+
+
+def _result(robot, config, out: _Answer, i: int, arm: int, target, stats: dict) -> DockingResult:
+    pick = jax.tree.map(lambda a: np.asarray(a[i]), out)
+    r_min, r_max = config.margin_bounds(robot)
+    reasons = _reasons(robot, config, pick, r_min, r_max)
+    q = pick.q.astype(np.float64)
+    clear_wp = pick.waypoint_clearance[1:]
+    traj_note = ""
+    if not bool(pick.reached):
+        traj_note = f"trajectory did not reach the docking pose in {config.trajectory_steps} steps"
+    elif clear_wp.size and clear_wp.min() < config.eps0:
+        k = int(np.argmin(clear_wp)) + 1
+        traj_note = f"trajectory waypoint {k} has clearance {clear_wp.min() * 100:.1f} cm"
+    return DockingResult(
+        q=q,
+        base=q[:3],
+        arm=q[3:],
+        arm_name=robot.arm_names[arm],
+        keypoint=pick.keypoint.astype(np.float64),
+        target=np.asarray(target, np.float64),
+        reach_error=float(pick.reach_error),
+        clearance=float(pick.clearance),
+        radius=float(pick.radius),
+        feasible=not reasons,
+        reason="; ".join(reasons),
+        terms={k: float(v) for k, v in pick.terms.items()},
+        cost=float(pick.cost),
+        trajectory=pick.trajectory.astype(np.float64),
+        stats={
+            **stats,
+            "annealing_steps": int(pick.steps),
+            "evaluations": int(pick.evaluations),
+            "trajectory_ok": not traj_note,
+            "trajectory_note": traj_note,
+            "closest_geom": robot.model.geom(int(pick.closest_geom)).name,
+        },
+    )
+
+
+def _reasons(robot, config, a: _Answer, r_min: float, r_max: float) -> list[str]:
+    reasons = []
+    if a.reach_error > config.reach_tol:
+        reasons.append(
+            f"reach error {a.reach_error * 100:.1f} cm > reach_tol {config.reach_tol * 100:.1f} cm"
+        )
+    if a.clearance < config.eps0:
+        geom = robot.model.geom(int(a.closest_geom)).name
+        reasons.append(
+            f"clearance {a.clearance * 100:.1f} cm < eps0 {config.eps0 * 100:.1f} cm "
+            f"(geom {geom!r})"
+        )
+    if not r_min - 1e-6 <= a.radius <= r_max + 1e-6:
+        reasons.append(f"radius {a.radius:.3f} m outside [r_min, r_max] = [{r_min}, {r_max}]")
+    return reasons
+
+
+def _choose(results: list[DockingResult]) -> DockingResult:
+    """The lowest-cost feasible answer over arms, else the lowest-cost one."""
+    feasible = [r for r in results if r.feasible]
+    return min(feasible or results, key=lambda r: r.cost)
+
+
+def solve(
+    robot: Robot,
+    scene: Scene,
+    problem: DockingProblem,
+    config: SolverConfig | None = None,
+    seed: int = 0,
+    *,
+    extra_terms: dict[str, costs.Term] | None = None,
+) -> DockingResult:
+    """Dock ``robot`` in ``scene`` for ``problem``: base pose and arm joints (Eq. 6).
+
+    For a robot with several arms and ``problem.arm=None`` every arm is solved in the same batch
+    and the lower-cost feasible one is kept. ``extra_terms`` adds user cost terms
+    ``(q, ctx) -> (...)`` to the four MoTo terms (they are part of the compiled program).
+    """
+    return solve_batch(
+        robot,
+        scene,
+        [problem.target],
+        [problem.start],
+        config,
+        seed,
+        arm=problem.arm,
+        arm_offset=problem.arm_offset,
+        extra_terms=extra_terms,
+    )[0]
+
+
+def solve_batch(
+    robot: Robot,
+    scene: Scene,
+    targets: Any,
+    starts: Any = None,
+    config: SolverConfig | None = None,
+    seed: int = 0,
+    *,
+    arm: str | int | None = None,
+    arm_offset: Any = None,
+    extra_terms: dict[str, costs.Term] | None = None,
+) -> list[DockingResult]:
+    """Solve B problems (targets (B, 3), starts (B, dof) or None) in one compiled call."""
+    config = config or SolverConfig()
+    targets = as_targets(targets)
+    if starts is None or all(s is None for s in starts):
+        starts = [None] * len(targets)
+    if len(starts) != len(targets):
+        raise ValueError(
+            f"starts must have {len(targets)} rows (one per target), got {len(starts)}"
+        )
+    starts = [check_start(robot, s) for s in starts]
+    arms = _arms(robot, arm)
+    problems = [
+        _problem(robot, config, t, s, a, arm_offset)
+        for t, s in zip(targets, starts, strict=True)
+        for a in arms
+    ]
+    out, seconds, compile_seconds = _run(robot, scene, config, problems, seed, extra_terms)
+    stats = {"seconds": seconds, "compile_seconds": compile_seconds, "batch": len(problems)}
+    results = []
+    for b, target in enumerate(targets):
+        per_arm = [
+            _result(robot, config, out, b * len(arms) + j, a, target, stats)
+            for j, a in enumerate(arms)
+        ]
+        results.append(_choose(per_arm))
+    return results
+
+
+def solve_sequence(
+    robot: Robot,
+    scene: Scene,
+    targets: Any,
+    start: Any = None,
+    config: SolverConfig | None = None,
+    seed: int = 0,
+    *,
+    arm: str | int | None = None,
+) -> tuple[list[DockingResult], np.ndarray]:
+    """Dock for each subtask's target in turn, each from the previous docking pose.
+
+    A subtask whose target is reachable from where the robot stands keeps the base still (a
+    solve with the base pinned is tried first). Returns the results and the joined trajectory.
+    """
+    config = config or SolverConfig()
+    targets = as_targets(targets)
+    current = check_start(robot, start)
+    results, path = [], [current[None].astype(np.float64)]
+    for i, target in enumerate(targets):
+        pinned = _solve_pinned(robot, scene, target, current, config, seed + i, arm)
+        res = (
+            pinned
+            if pinned.feasible
+            else solve(robot, scene, DockingProblem(target, current, arm), config, seed + i)
+        )
+        res.stats["base_moved"] = not pinned.feasible
+        results.append(res)
+        path.append(res.trajectory[1:])
+        current = res.q.astype(np.float32)
+    return results, np.concatenate(path, axis=0)
+
+
+def _solve_pinned(robot, scene, target, start, config, seed, arm) -> DockingResult:
+    arms = _arms(robot, arm)
+    problems = [_problem(robot, config, target, start, a, None, pin_base=start[:3]) for a in arms]
+    out, seconds, compile_seconds = _run(robot, scene, config, problems, seed, None)
+    stats = {"seconds": seconds, "compile_seconds": compile_seconds, "batch": len(problems)}
+    best = _choose([_result(robot, config, out, j, a, target, stats) for j, a in enumerate(arms)])
+    best.q[:3] = start[:3]  # base is a view of q
+    return best
+
+
+def evaluate(
+    robot: Robot,
+    scene: Scene,
+    problem: DockingProblem,
+    q: Any,
+    config: SolverConfig | None = None,
+    *,
+    extra_terms: dict[str, costs.Term] | None = None,
+) -> tuple[np.ndarray, dict[str, np.ndarray]]:
+    """The solver's own objective for candidates ``q`` (..., dof) in one compiled call."""
+    config = config or SolverConfig()
+    q = np.asarray(q, dtype=np.float32)
+    if q.shape[-1:] != (robot.dof,):
+        raise ValueError(f"q must have shape (..., {robot.dof}), got {q.shape}")
+    start = check_start(robot, problem.start)
+    arm = _arms(robot, problem.arm)[0]
+    p = _problem(robot, config, problem.target, start, arm, problem.arm_offset)
+    static = _static(config, extra_terms)
+    total, terms = jax.device_get(_evaluate_many(robot, static, scene.field, p, q))
+    return np.asarray(total), {k: np.asarray(v) for k, v in terms.items()}
