@@ -76,6 +76,9 @@ class SolverConfig:
     eps0: collision safety margin (m), Eq. 7.  reach_tol: keypoint reach tolerance (m).
     contact_radius: robot points within this distance of the target are the contact region,
         left out of the collision cost and of the clearance (0 = the paper's Eq. 7 exactly).
+    query_inflation: the collision cost reads each query point as a sphere of this fraction of
+        its covering radius (1 = conservative for the whole surface, 0 = bare points as in the
+        paper); the answer is always verified with the dense check points.
     search_radius: half-width of the base search window around the target (m).
     r_min, r_max: arm-margin bounds (m), Eq. 9; None = the robot's own.
     weights: per-term weights (keypoint, collision, smoothness, margin).
@@ -86,6 +89,7 @@ class SolverConfig:
 
     eps0: float = 0.05
     contact_radius: float = 0.1
+    query_inflation: float = 0.5
     reach_tol: float = 0.02
     search_radius: float = 1.5
     r_min: float | None = None
@@ -108,6 +112,7 @@ class SolverConfig:
     def __post_init__(self):
         _positive("eps0", self.eps0, allow_zero=True)
         _positive("contact_radius", self.contact_radius, allow_zero=True)
+        _positive("query_inflation", self.query_inflation, allow_zero=True)
         _positive("reach_tol", self.reach_tol)
         _positive("search_radius", self.search_radius)
         _positive("max_base_step", self.max_base_step)

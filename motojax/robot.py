@@ -110,13 +110,12 @@ class Robot:
         self.arm_groups = _arm_groups(model, jids[3:], self._site_ids)
         self.collision_geoms = _collision_geoms(model)
         self.geom_names = tuple(model.geom(g).name or f"geom{g}" for g in self.collision_geoms)
-        self.query_geom, self.query_local = _surface_points(
+        self.query_geom, self.query_local, self.query_radii = _surface_points(
             model, self.collision_geoms, num_query_points, seed
         )
-        self.check_geom, self.check_local = _surface_points(
+        self.check_geom, self.check_local, _ = _surface_points(
             model, self.collision_geoms, num_check_points, seed + 1
         )
-        self.query_radii = np.zeros(len(self.query_local), dtype=np.float32)
         self._qpos0 = np.asarray(model.key_qpos[_home_key(model)] if model.nkey else model.qpos0)
         self.mjx_model = mjx.put_model(_kinematic_copy(model))
         self._data0 = mjx.make_data(self.mjx_model)
@@ -461,18 +460,30 @@ def _geom_mesh(model: mujoco.MjModel, g: int) -> trimesh.Trimesh | None:
     return None
 
 
-def _surface_points(model, geoms: np.ndarray, n: int, seed: int) -> tuple[np.ndarray, np.ndarray]:
-    """(n,) geom index and (n, 3) geom-frame points spread evenly over the geoms' surfaces."""
+def _surface_points(model, geoms: np.ndarray, n: int, seed: int):
+    """Spread n points evenly over the geoms' surfaces.
+
+    Returns (n,) geom index, (n, 3) geom-frame points and (n,) covering radii: every point of a
+    dense area-weighted sample of the surface lies within its nearest chosen point's radius, so
+    a clearance of eps0 + radius at every chosen point means eps0 for the whole surface (the
+    distance to the scene is 1-Lipschitz).
+    """
     meshes = [_geom_mesh(model, int(g)) for g in geoms]
     counts = _allocate(np.array([m.area for m in meshes]), n)
-    geom_idx, local = [], []
+    geom_idx, local, radii = [], [], []
     for k, (g, mesh, c) in enumerate(zip(geoms, meshes, counts, strict=True)):
         if c == 0:
             continue
         dense, _ = trimesh.sample.sample_surface(mesh, 24 * c, seed=seed * 1000 + k)
-        local.append(_farthest_points(np.asarray(dense), c))
+        chosen, radius = _farthest_points(np.asarray(dense), c)
+        local.append(chosen)
+        radii.append(radius)
         geom_idx.append(np.full(c, g, dtype=np.int32))
-    return np.concatenate(geom_idx), np.concatenate(local).astype(np.float32)
+    return (
+        np.concatenate(geom_idx),
+        np.concatenate(local).astype(np.float32),
+        np.concatenate(radii).astype(np.float32),
+    )
 
 
 def _allocate(area: np.ndarray, n: int) -> np.ndarray:
@@ -489,12 +500,18 @@ def _allocate(area: np.ndarray, n: int) -> np.ndarray:
     return counts
 
 
-def _farthest_points(points: np.ndarray, k: int) -> np.ndarray:
-    """k of ``points`` (M, 3) by farthest-point sampling, starting from the first."""
+def _farthest_points(points: np.ndarray, k: int) -> tuple[np.ndarray, np.ndarray]:
+    """k of ``points`` (M, 3) by farthest-point sampling from the first, and each chosen
+    point's covering radius (the farthest of the points nearest to it)."""
     chosen = [0]
     dist = np.linalg.norm(points - points[0], axis=1)
-    for _ in range(k - 1):
+    owner = np.zeros(len(points), dtype=int)
+    for j in range(1, k):
         i = int(np.argmax(dist))
         chosen.append(i)
-        dist = np.minimum(dist, np.linalg.norm(points - points[i], axis=1))
-    return points[chosen]
+        d = np.linalg.norm(points - points[i], axis=1)
+        owner = np.where(d < dist, j, owner)
+        dist = np.minimum(dist, d)
+    radius = np.zeros(k)
+    np.maximum.at(radius, owner, dist)
+    return points[chosen], radius

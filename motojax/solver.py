@@ -43,6 +43,7 @@ class _Problem(NamedTuple):
     params: costs.Params
     reach_tol: jax.Array
     step: jax.Array  # (dof,) per-waypoint step limits of Algorithm 1
+    point_radii: jax.Array  # (N_q,) query-point radii used by the collision cost
 
 
 class _Answer(NamedTuple):
@@ -101,7 +102,7 @@ def _context(robot: Robot, fld: field_lib.Field, p: _Problem, start=None) -> cos
         start=p.start if start is None else start,
         arm=p.arm,
         field=fld,
-        point_radii=jnp.asarray(robot.query_radii),
+        point_radii=p.point_radii,
         kinematics=partial(robot.kinematics, offsets=p.offsets),
         arm_groups=robot.arm_groups,
     )
@@ -225,6 +226,11 @@ def _evaluate_many(robot: Robot, static: _Static, fld, problem: _Problem, q):
     return objective(q, _context(robot, fld, problem))
 
 
+@partial(jax.jit, static_argnames=("robot", "static"))
+def _verify_many(robot: Robot, static: _Static, fld, problem: _Problem, q):
+    return jax.vmap(lambda qi: _verify(robot, static, fld, problem, qi))(q)
+
+
 # ---------------------------------------------------------------------- host side
 
 
@@ -292,6 +298,7 @@ def _problem(robot, config, target, start, arm, arm_offset, pin_base=None) -> _P
         params=_params(robot, config),
         reach_tol=np.float32(config.reach_tol),
         step=step,
+        point_radii=(config.query_inflation * robot.query_radii).astype(np.float32),
     )
 
 
@@ -508,6 +515,40 @@ def _solve_pinned(robot, scene, target, start, config, seed, arm) -> DockingResu
     return best
 
 
+def _single_problem(robot, config, problem: DockingProblem) -> tuple[_Problem, int]:
+    start = check_start(robot, problem.start)
+    arm = _arms(robot, problem.arm)[0]
+    return _problem(robot, config, problem.target, start, arm, problem.arm_offset), arm
+
+
+def search_box(
+    robot: Robot, problem: DockingProblem, config: SolverConfig | None = None
+) -> tuple[np.ndarray, np.ndarray]:
+    """(dof,) lower and upper bounds of the docking search: base within ``search_radius`` of
+    the target, yaw on the circle, arm joints within their limits."""
+    p, _ = _single_problem(robot, config or SolverConfig(), problem)
+    return np.asarray(p.lower), np.asarray(p.upper)
+
+
+def verify(
+    robot: Robot,
+    scene: Scene,
+    problem: DockingProblem,
+    q: Any,
+    config: SolverConfig | None = None,
+    stats: dict | None = None,
+) -> DockingResult:
+    """The DockingResult of a given docking configuration ``q`` (dof,), judged exactly as the
+    solver judges its own answers (trajectory: the start and ``q`` only). For other solvers."""
+    config = config or SolverConfig()
+    p, arm = _single_problem(robot, config, problem)
+    static = _static(config, None)
+    q = np.asarray(q, np.float32)[None]
+    out = jax.device_get(_verify_many(robot, static, scene.field, p, q))
+    out = out._replace(trajectory=np.stack([np.asarray(p.start)[None], q], axis=1))
+    return _result(robot, config, out, 0, arm, problem.target, dict(stats or {}))
+
+
 def evaluate(
     robot: Robot,
     scene: Scene,
@@ -522,9 +563,7 @@ def evaluate(
     q = np.asarray(q, dtype=np.float32)
     if q.shape[-1:] != (robot.dof,):
         raise ValueError(f"q must have shape (..., {robot.dof}), got {q.shape}")
-    start = check_start(robot, problem.start)
-    arm = _arms(robot, problem.arm)[0]
-    p = _problem(robot, config, problem.target, start, arm, problem.arm_offset)
+    p, _ = _single_problem(robot, config, problem)
     static = _static(config, extra_terms)
     total, terms = jax.device_get(_evaluate_many(robot, static, scene.field, p, q))
     return np.asarray(total), {k: np.asarray(v) for k, v in terms.items()}
