@@ -29,6 +29,8 @@ import numpy as np
 import trimesh
 from mujoco import mjx
 
+from motojax.kernels import fk
+
 log = logging.getLogger("motojax")
 
 BASE_JOINTS = ("base_x", "base_y", "base_yaw")
@@ -119,6 +121,12 @@ class Robot:
         self._qpos0 = np.asarray(model.key_qpos[_home_key(model)] if model.nkey else model.qpos0)
         self.mjx_model = mjx.put_model(_kinematic_copy(model))
         self._data0 = mjx.make_data(self.mjx_model)
+        self._tree, self._tree_index = _tree(model, self._site_ids, self.collision_geoms)
+        self._query_segments = _segments(model, self._tree_index, self.query_geom, self.query_local)
+        self._check_segments = _segments(model, self._tree_index, self.check_geom, self.check_local)
+        self._site_body = [self._tree_index[int(model.site_bodyid[s])] for s in self._site_ids]
+        self._site_pos = model.site_pos[self._site_ids].astype(np.float32)
+        self._site_rot = np.stack([_quat_to_mat(model.site_quat[s]) for s in self._site_ids])
         self.r_min, self.r_max = margin if margin is not None else self._sampled_margin(seed)
 
     # ------------------------------------------------------------------ construction
@@ -221,25 +229,45 @@ class Robot:
 
     # ------------------------------------------------------------------ kinematics (pure JAX)
 
-    def kinematics(self, q: jax.Array, offsets: jax.Array | None = None) -> Kinematics:
-        """Forward kinematics of ``q`` (..., dof) through ``mjx.kinematics``.
+    def kinematics(
+        self, q: jax.Array, offsets: jax.Array | None = None, backend: str = "lean"
+    ) -> Kinematics:
+        """Forward kinematics of ``q`` (..., dof).
 
-        ``offsets`` (K, 3): arm-keypoint offsets in each keypoint site's frame (a held tool's tip,
-        a point seen by a wrist camera); None means the sites themselves.
+        ``offsets`` (K, 3): arm-keypoint offsets in each keypoint site's frame (a held tool's
+        tip, a point seen by a wrist camera); None means the sites themselves.
+        ``backend``: "lean" (``kernels.fk``: only the bodies that matter, unrolled; the solver's
+        hot path, because it compiles several times faster) or "mjx" (``mjx.kinematics`` on the
+        device model). Both equal MuJoCo C's ``mj_kinematics`` (tests).
         """
-        return _batched(lambda qi: self._kinematics_one(qi, offsets), q)
+        if backend not in ("lean", "mjx"):
+            raise ValueError(f"backend must be 'lean' or 'mjx', got {backend!r}")
+        one = self._lean_one if backend == "lean" else self._mjx_one
+        return _batched(lambda qi: _with_offsets(one(qi), offsets), q)
 
-    def _kinematics_one(self, q: jax.Array, offsets: jax.Array | None) -> Kinematics:
-        qpos = jnp.asarray(self._qpos0, q.dtype).at[self._qpos_index].set(q)
-        d = mjx.kinematics(self.mjx_model, self._data0.replace(qpos=qpos))
-        site_pos, site_rot = d.site_xpos[self._site_ids], d.site_xmat[self._site_ids]
-        if offsets is not None:
-            site_pos = site_pos + jnp.einsum("kij,kj->ki", site_rot, offsets)
+    def _qpos(self, q: jax.Array) -> jax.Array:
+        return jnp.asarray(self._qpos0, q.dtype).at[self._qpos_index].set(q)
+
+    def _mjx_one(self, q: jax.Array) -> Kinematics:
+        d = mjx.kinematics(self.mjx_model, self._data0.replace(qpos=self._qpos(q)))
+        return Kinematics(
+            keypoints=d.site_xpos[self._site_ids],
+            keypoint_rot=d.site_xmat[self._site_ids],
+            points=_geom_points(d, self.query_geom, self.query_local),
+            base=d.xpos[self._base_body],
+        )
+
+    def _lean_one(self, q: jax.Array, segments=None) -> Kinematics:
+        pos, rot = fk.forward(self._tree, self._qpos(q))
+        site_rot = jnp.stack([rot[b] @ self._site_rot[k] for k, b in enumerate(self._site_body)])
+        site_pos = jnp.stack(
+            [pos[b] + rot[b] @ self._site_pos[k] for k, b in enumerate(self._site_body)]
+        )
         return Kinematics(
             keypoints=site_pos,
             keypoint_rot=site_rot,
-            points=_geom_points(d, self.query_geom, self.query_local),
-            base=d.xpos[self._base_body],
+            points=fk.transform_points(pos, rot, segments or self._query_segments),
+            base=pos[self._tree_index[self._base_body]],
         )
 
     def keypoints(self, q: jax.Array) -> jax.Array:
@@ -254,9 +282,8 @@ class Robot:
         """(..., N_check, 3) the dense verification points on the robot surface, world frame."""
 
         def one(qi):
-            qpos = jnp.asarray(self._qpos0, qi.dtype).at[self._qpos_index].set(qi)
-            d = mjx.kinematics(self.mjx_model, self._data0.replace(qpos=qpos))
-            return _geom_points(d, self.check_geom, self.check_local)
+            pos, rot = fk.forward(self._tree, self._qpos(qi))
+            return fk.transform_points(pos, rot, self._check_segments)
 
         return _batched(one, q)
 
@@ -305,6 +332,13 @@ def _batched(fn, q: jax.Array):
     lead = q.shape[:-1]
     out = jax.vmap(fn)(q.reshape((-1, q.shape[-1])))
     return jax.tree.map(lambda a: a.reshape(lead + a.shape[1:]), out)
+
+
+def _with_offsets(kin: Kinematics, offsets: jax.Array | None) -> Kinematics:
+    if offsets is None:
+        return kin
+    shift = jnp.einsum("kij,kj->ki", kin.keypoint_rot, jnp.asarray(offsets, kin.keypoints.dtype))
+    return kin._replace(keypoints=kin.keypoints + shift)
 
 
 def _geom_points(d: mjx.Data, geom: np.ndarray, local: np.ndarray) -> jax.Array:
@@ -366,6 +400,57 @@ def _ensure_base_joints(spec: mujoco.MjSpec, names: Sequence[str]) -> None:
     for name, jtype, world_axis in zip(names, _BASE_TYPES, np.eye(3), strict=True):
         body.add_joint(name=name, type=jtype, axis=rot.T @ world_axis)
     log.info("replaced the freejoint of body %r by planar joints %s", body.name, list(names))
+
+
+def _tree(model: mujoco.MjModel, site_ids, geoms) -> tuple[fk.Tree, dict[int, int]]:
+    """The bodies that carry keypoint sites or collision geoms, with all their ancestors, in
+    MuJoCo's order (parents first), as a static ``kernels.fk.Tree``; and the body-id -> tree
+    index map."""
+    needed = set()
+    for body in [int(model.site_bodyid[s]) for s in site_ids] + [
+        int(model.geom_bodyid[g]) for g in geoms
+    ]:
+        while body > 0:
+            needed.add(body)
+            body = int(model.body_parentid[body])
+    index, bodies = {}, []
+    for b in sorted(needed):
+        joints = tuple(
+            fk.Joint(
+                kind=int(model.jnt_type[j]),
+                axis=model.jnt_axis[j].copy(),
+                anchor=model.jnt_pos[j].copy(),
+                qpos_index=int(model.jnt_qposadr[j]),
+                qpos0=float(model.qpos0[model.jnt_qposadr[j]]),
+            )
+            for j in range(model.body_jntadr[b], model.body_jntadr[b] + model.body_jntnum[b])
+        )
+        parent = int(model.body_parentid[b])
+        bodies.append(
+            fk.Body(
+                parent=index.get(parent, -1),
+                pos=model.body_pos[b].copy(),
+                rot=_quat_to_mat(model.body_quat[b]),
+                joints=joints,
+            )
+        )
+        index[b] = len(bodies) - 1
+    return fk.Tree(tuple(bodies)), index
+
+
+def _segments(model, tree_index, geom: np.ndarray, local: np.ndarray) -> tuple:
+    """Points fixed in geom frames as (tree body, (n, 3) body-frame points) runs."""
+    body = np.array([model.geom_bodyid[g] for g in geom])
+    p_body = np.empty_like(local)
+    for g in np.unique(geom):
+        m = geom == g
+        p_body[m] = model.geom_pos[g] + local[m] @ _quat_to_mat(model.geom_quat[g]).T
+    starts = np.flatnonzero(np.r_[True, body[1:] != body[:-1]])
+    ends = np.r_[starts[1:], len(body)]
+    return tuple(
+        (tree_index[int(body[a])], p_body[a:b].astype(np.float32))
+        for a, b in zip(starts, ends, strict=True)
+    )
 
 
 def _quat_to_mat(quat: np.ndarray) -> np.ndarray:

@@ -200,7 +200,10 @@ def _trajectory(robot: Robot, static: _Static, key, fld, p: _Problem, goal):
         cand = cand.at[:, 3:].set(jnp.clip(cand[:, 3:], p.lower[3:], p.upper[3:]))
         total, _ = objective(cand, ctx)
         progress = jnp.sum(jnp.abs(delta(cand, goal)) / p.step, axis=-1)
-        best = cand[jnp.argmin(total + w.keypoint * 0.1 * progress)]
+        # The dense check points judge the waypoints, so they also choose among the proposals.
+        unclear = jax.nn.relu(p.params.eps0 - jnp.min(_clearances(robot, fld, p, cand), axis=-1))
+        score = total + w.keypoint * 0.1 * progress + 1e3 * unclear
+        best = cand[jnp.argmin(score)]
         arrived = jnp.all(jnp.abs(to_goal) <= p.step)
         nxt = jnp.where(arrived, prev + to_goal, best)
         return nxt, nxt
@@ -218,6 +221,12 @@ def _trajectory(robot: Robot, static: _Static, key, fld, p: _Problem, goal):
 def _dock_many(robot: Robot, static: _Static, keys, fld, problems: _Problem) -> _Answer:
     """``_dock_one`` over a leading batch axis of keys and problems, one compiled call."""
     return jax.vmap(lambda k, p: _dock_one(robot, static, k, fld, p))(keys, problems)
+
+
+@partial(jax.jit, static_argnames=("robot",))
+def _min_clearance(robot: Robot, fld, q) -> jax.Array:
+    """(...,) minimum scene distance over the dense check points at ``q`` (..., dof)."""
+    return jnp.min(field_lib.sample(fld, robot.check_points(q)), axis=-1)
 
 
 @partial(jax.jit, static_argnames=("robot", "static"))
@@ -245,6 +254,32 @@ def _params(robot: Robot, config: SolverConfig) -> costs.Params:
         r_max=f32(r_max),
         contact_radius=f32(config.contact_radius),
     )
+
+
+def free_start(
+    robot: Robot,
+    scene: Scene,
+    near: Any,
+    distance: tuple[float, float] = (1.0, 1.6),
+    eps0: float = 0.05,
+    seed: int = 0,
+) -> np.ndarray:
+    """(dof,) a collision-free start: the home arm pose on a base position ``distance`` (m)
+    from ``near`` (3,), facing it, where the robot's dense check points clear the scene by
+    ``eps0``. Raises ValueError when no such pose is found among 512 samples."""
+    rng = np.random.default_rng(seed)
+    near = np.asarray(near, dtype=np.float64)
+    angle = rng.uniform(-np.pi, np.pi, 512)
+    radius = rng.uniform(*distance, 512)
+    q = np.tile(robot.home(), (512, 1))
+    q[:, 0] = near[0] + radius * np.cos(angle)
+    q[:, 1] = near[1] + radius * np.sin(angle)
+    q[:, 2] = costs.wrap_angle(angle + np.pi)
+    clear = np.asarray(_min_clearance(robot, scene.field, q))
+    ok = np.flatnonzero(clear >= eps0)
+    if ok.size == 0:
+        raise ValueError(f"no collision-free start within {distance} m of {near.tolist()}")
+    return q[ok[0]].astype(np.float32)
 
 
 def check_start(robot: Robot, start: Any) -> np.ndarray:

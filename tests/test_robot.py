@@ -52,12 +52,16 @@ def mujoco_reference(robot, q):
     return np.array(kps), np.array(bases), np.array(pts)
 
 
+@pytest.mark.parametrize("backend", ["lean", "mjx"])
 @pytest.mark.parametrize("name", ["stretch", "dual_piper", "free_base"])
-def test_fk_matches_mujoco_c(name, robots, kinematics_jit, free_base_robot):
+def test_fk_matches_mujoco_c(name, backend, robots, kinematics_jit, free_base_robot):
     import jax
 
     robot = free_base_robot if name == "free_base" else robots[name]
-    fk = jax.jit(robot.kinematics) if name == "free_base" else kinematics_jit[name]
+    if backend == "mjx" or name == "free_base":
+        fk = jax.jit(lambda q: robot.kinematics(q, backend=backend))
+    else:
+        fk = kinematics_jit[name]
     q = random_q(robot, 64, seed=1)
     kin = fk(q)
     kp, base, pts = mujoco_reference(robot, q)
@@ -176,6 +180,35 @@ def test_radius_is_horizontal_distance(stretch, kinematics_jit):
     kin = kinematics_jit["stretch"](q)
     expected = np.linalg.norm(np.asarray(kin.keypoints)[:, 0, :2] - q[:, :2], axis=1)
     np.testing.assert_allclose(np.asarray(stretch.radius(q))[:, 0], expected, atol=1e-5)
+
+
+def test_check_points_match_mujoco_c(stretch):
+    q = random_q(stretch, 8, seed=12)
+    m = stretch.model
+    d = mujoco.MjData(m)
+    got = np.asarray(stretch.check_points(q))
+    for qi, pts in zip(q, got, strict=True):
+        d.qpos[:] = stretch._qpos0
+        d.qpos[stretch._qpos_index] = qi
+        mujoco.mj_kinematics(m, d)
+        rot = d.geom_xmat[stretch.check_geom].reshape(-1, 3, 3)
+        ref = d.geom_xpos[stretch.check_geom] + np.einsum("nij,nj->ni", rot, stretch.check_local)
+        np.testing.assert_allclose(pts, ref, atol=1e-5)
+
+
+def test_covering_radii_cover_the_surface(stretch):
+    """Every dense check point lies within (about) the covering radius of some query point."""
+    for g in np.unique(stretch.query_geom):
+        centres = stretch.query_local[stretch.query_geom == g]
+        radii = stretch.query_radii[stretch.query_geom == g]
+        dense = stretch.check_local[stretch.check_geom == g]
+        gap = np.linalg.norm(dense[:, None] - centres[None], axis=-1) - radii[None]
+        assert gap.min(axis=1).max() < 0.02, stretch.model.geom(g).name  # sampled radii
+
+
+def test_bad_backend(stretch):
+    with pytest.raises(ValueError, match="backend must be 'lean' or 'mjx', got 'pk'"):
+        stretch.kinematics(np.zeros(6), backend="pk")
 
 
 def test_free_base_replaced_by_planar_joints(free_base_robot):
