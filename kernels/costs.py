@@ -12,6 +12,7 @@ from typing import Any, NamedTuple
 
 import jax
 import jax.numpy as jnp
+
 from motojax.kernels import field as field_lib
 
 Term = Callable[[jax.Array, "Context"], jax.Array]
@@ -147,12 +148,13 @@ def compose(**terms: Term) -> Callable[[jax.Array, Context], tuple[jax.Array, di
 
 
 class Weights(NamedTuple):
-    """Weights of the four MoTo terms (traced leaves)."""
+    """Weights of the four MoTo terms and of the base-region term (traced leaves)."""
 
     keypoint: jax.Array
     collision: jax.Array
     smoothness: jax.Array
     margin: jax.Array
+    region: jax.Array
 
 
 class Params(NamedTuple):

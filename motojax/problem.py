@@ -13,7 +13,13 @@ from typing import Any
 
 import numpy as np
 
-DEFAULT_WEIGHTS = {"keypoint": 10.0, "collision": 10.0, "smoothness": 0.02, "margin": 1.0}
+DEFAULT_WEIGHTS = {
+    "keypoint": 10.0,
+    "collision": 10.0,
+    "smoothness": 0.02,
+    "margin": 1.0,
+    "region": 10.0,
+}
 
 
 def as_point(name: str, value: Any) -> np.ndarray:
@@ -50,12 +56,16 @@ class DockingProblem:
     arm: which arm touches TK (name or index); None = try every arm, keep the best feasible one.
     arm_offset: (3,) arm keypoint offset in the keypoint-site frame (a held tool's tip, a point
         seen by a wrist camera); None = the site itself (empty gripper).
+    base_region: where the base may stand, a ``motojax.region.BaseRegion`` (polygons, keep-out
+        zones, a navigable mask or a scanned floor); None = the scene's observed floor when it
+        was built with floor points, else anywhere; "anywhere" turns the constraint off.
     """
 
     target: Any
     start: Any = None
     arm: str | int | None = None
     arm_offset: Any = None
+    base_region: Any = None
 
     def __post_init__(self):
         object.__setattr__(self, "target", as_point("target", self.target))
@@ -66,6 +76,17 @@ class DockingProblem:
             object.__setattr__(self, "start", start)
         if self.arm_offset is not None:
             object.__setattr__(self, "arm_offset", as_point("arm_offset", self.arm_offset))
+        check_region(self.base_region)
+
+
+def check_region(region: Any) -> None:
+    """ValueError unless ``region`` is None, "anywhere" or a BaseRegion."""
+    from motojax.region import BaseRegion
+
+    if region is not None and region != "anywhere" and not isinstance(region, BaseRegion):
+        raise ValueError(
+            f"base_region must be a BaseRegion, None or 'anywhere', got {type(region).__name__}"
+        )
 
 
 @dataclass(frozen=True)
@@ -85,6 +106,8 @@ class SolverConfig:
     num_chains x proposals_per_chain: proposals evaluated per annealing step.
     max_steps, patience, tol: stopping rules (the solver always ends).
     trajectory_steps (T), max_base_step (m, rad), max_joint_step (rad or m): Algorithm 1.
+    alternatives: up to this many other feasible docking poses, each at least
+        min_separation (m) from the others in base position.
     """
 
     eps0: float = 0.05
@@ -103,8 +126,12 @@ class SolverConfig:
     local_every: int = 10
     local_steps: int = 30
     local_chains: int = 8
+    local_method: str = "adam"
+    local_lr: float = 0.01
     initial_temp: float = 50.0
     waypoint_proposals: int = 256
+    alternatives: int = 3
+    min_separation: float = 0.3
     trajectory_steps: int = 24
     max_base_step: float = 0.15
     max_joint_step: float = 0.25
@@ -132,10 +159,15 @@ class SolverConfig:
         for name in ("num_chains", "proposals_per_chain", "max_steps", "patience"):
             _count(name, getattr(self, name))
         _positive("initial_temp", self.initial_temp)
+        _positive("local_lr", self.local_lr)
+        if self.local_method not in ("adam", "lbfgs"):
+            raise ValueError(f"local_method must be 'adam' or 'lbfgs', got {self.local_method!r}")
         _count("local_chains", self.local_chains, minimum=0)
         for name in ("local_every", "trajectory_steps", "waypoint_proposals"):
             _count(name, getattr(self, name))
         _count("local_steps", self.local_steps, minimum=0)
+        _count("alternatives", self.alternatives, minimum=0)
+        _positive("min_separation", self.min_separation, allow_zero=True)
         if self.local_chains > self.num_chains:
             raise ValueError(
                 f"local_chains must be <= num_chains ({self.num_chains}), got {self.local_chains}"
@@ -158,9 +190,11 @@ class DockingResult:
     arm_name: the arm that touches TK.  keypoint: (3,) its keypoint at ``q``.
     reach_error: ||TK - AK|| (m).  clearance: minimum scene distance over the robot's dense
     verification points (m).  radius: horizontal keypoint-to-base distance (m).
-    feasible: reach_error <= reach_tol, clearance >= eps0 and r_min <= radius <= r_max (and
-    every trajectory waypoint clear).  reason: which criterion failed and by how much ("" when
-    feasible).  terms: each cost term at ``q``.  cost: their sum.
+    feasible: reach_error <= reach_tol, clearance >= eps0, r_min <= radius <= r_max and the
+    base footprint inside the allowed region.  reason: which criterion failed and by how much
+    ("" when feasible).  report: every criterion with its value, threshold and margin.
+    alternatives: other feasible docking poses (DockingResults), far apart in base position.
+    terms: each cost term at ``q``.  cost: their sum.
     trajectory: (T+1, dof) from the start to ``q``.  stats: evaluations, steps, seconds,
     compile_seconds.
     """
@@ -180,11 +214,15 @@ class DockingResult:
     cost: float
     trajectory: np.ndarray
     stats: dict[str, Any]
+    report: dict[str, Any] = field(default_factory=dict)
+    alternatives: list[DockingResult] = field(default_factory=list)
 
     def to_dict(self) -> dict[str, Any]:
         """JSON-ready dictionary."""
         out = {}
         for key, value in self.__dict__.items():
+            if key == "alternatives":
+                value = [alt.to_dict() for alt in value]
             out[key] = value.tolist() if isinstance(value, np.ndarray) else value
         return out
 

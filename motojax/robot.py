@@ -14,7 +14,9 @@ set (``check_points``) verifies every answer the solver returns.
 
 from __future__ import annotations
 
+import contextlib
 import copy
+import io
 import logging
 import os
 from collections.abc import Sequence
@@ -27,9 +29,11 @@ import jax.numpy as jnp
 import mujoco
 import numpy as np
 import trimesh
-from mujoco import mjx
 
 from motojax.kernels import fk
+
+with contextlib.redirect_stdout(io.StringIO()):  # mjx prints when its optional warp is absent
+    from mujoco import mjx
 
 log = logging.getLogger("motojax")
 
@@ -293,6 +297,16 @@ class Robot:
         return horizontal_radius(kin.keypoints, kin.base)
 
     # ------------------------------------------------------------------ helpers
+
+    @cached_property
+    def extent(self) -> tuple[float, float]:
+        """(horizontal, top): how far (m) the robot's surface reaches from the base centre and
+        how high, over 512 random configurations (a bound for cropping scenes)."""
+        rng = np.random.default_rng(0)
+        q = rng.uniform(self.lower, self.upper, size=(512, self.dof)).astype(np.float32)
+        q[:, :3] = 0.0
+        pts = np.asarray(jax.jit(self.check_points)(jnp.asarray(q)))
+        return float(np.linalg.norm(pts[..., :2], axis=-1).max()), float(pts[..., 2].max())
 
     @cached_property
     def _radius_jit(self):

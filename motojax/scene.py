@@ -371,8 +371,18 @@ def _grid(region: np.ndarray, voxel: float, pad: float) -> tuple[np.ndarray, tup
     by ``pad`` on every side."""
     origin = (region[0] - pad).astype(np.float32).astype(np.float64)  # as the Field stores it
     extent = region[1] + pad - origin
-    shape = tuple(int(n) for n in np.ceil(extent / voxel - 1e-9).astype(np.int64) + 1)
+    shape = tuple(bucket(int(n)) for n in np.ceil(extent / voxel - 1e-9).astype(np.int64) + 1)
     return origin, shape
+
+
+def bucket(n: int) -> int:
+    """``n`` rounded up to a shape bucket: a multiple of 16 up to 256, then of 64.
+
+    Grids of nearby sizes then share one shape, so the solver compiled for one scene serves
+    the next (the extra voxels hold real distances: the grid just reaches a little further).
+    """
+    step = 16 if n <= 256 else 64
+    return -(-n // step) * step
 
 
 def _check_grid_size(

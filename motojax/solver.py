@@ -24,9 +24,17 @@ import numpy as np
 from motojax import anneal
 from motojax.kernels import costs
 from motojax.kernels import field as field_lib
-from motojax.problem import DockingProblem, DockingResult, SolverConfig, as_targets
+from motojax.kernels import region as region_lib
+from motojax.problem import (
+    DockingProblem,
+    DockingResult,
+    SolverConfig,
+    as_targets,
+    check_region,
+)
+from motojax.region import BaseRegion, footprint_points
 from motojax.robot import Robot, horizontal_radius
-from motojax.scene import Scene
+from motojax.scene import Scene, bucket
 
 # ---------------------------------------------------------------------- traced and static inputs
 
@@ -44,6 +52,7 @@ class _Problem(NamedTuple):
     reach_tol: jax.Array
     step: jax.Array  # (dof,) per-waypoint step limits of Algorithm 1
     point_radii: jax.Array  # (N_q,) query-point radii used by the collision cost
+    region: region_lib.RegionField  # where the base may stand (an all-zero field: anywhere)
 
 
 class _Answer(NamedTuple):
@@ -62,6 +71,10 @@ class _Answer(NamedTuple):
     reached: jax.Array
     steps: jax.Array
     evaluations: jax.Array
+    region_violation: jax.Array  # () metres the base footprint lies outside the region
+    limit_margin: jax.Array  # () smallest distance of an arm joint to its limits
+    limit_joint: jax.Array  # () index into q of that joint
+    chains: Any = None  # _Answer of the best other annealing chains (alternatives)
 
 
 @dataclass(frozen=True)
@@ -71,10 +84,12 @@ class _Static:
     anneal: anneal.AnnealConfig
     trajectory_steps: int
     waypoint_proposals: int
+    alternatives: int
+    footprint: tuple[tuple[float, float], ...]
     extra_terms: tuple[tuple[str, Any], ...] = ()
 
 
-def _static(config: SolverConfig, extra_terms) -> _Static:
+def _static(robot: Robot, config: SolverConfig, extra_terms) -> _Static:
     return _Static(
         anneal=anneal.AnnealConfig(
             num_chains=config.num_chains,
@@ -86,9 +101,13 @@ def _static(config: SolverConfig, extra_terms) -> _Static:
             local_every=config.local_every,
             local_steps=config.local_steps,
             local_chains=config.local_chains,
+            local_method=config.local_method,
+            local_lr=config.local_lr,
         ),
         trajectory_steps=config.trajectory_steps,
         waypoint_proposals=config.waypoint_proposals,
+        alternatives=min(16, config.num_chains) if config.alternatives else 0,
+        footprint=tuple(map(tuple, _footprint(robot).tolist())),
         extra_terms=tuple(sorted((extra_terms or {}).items())),
     )
 
@@ -105,11 +124,13 @@ def _context(robot: Robot, fld: field_lib.Field, p: _Problem, start=None) -> cos
         point_radii=p.point_radii,
         kinematics=partial(robot.kinematics, offsets=p.offsets),
         arm_groups=robot.arm_groups,
+        extra={"region": p.region},
     )
 
 
 def _objective(static: _Static, params: costs.Params):
-    return costs.moto(params, dict(static.extra_terms))
+    region = region_lib.region_term(params.weights.region, np.asarray(static.footprint))
+    return costs.moto(params, {"region": region, **dict(static.extra_terms)})
 
 
 def _dock_one(robot: Robot, static: _Static, key, fld, p: _Problem) -> _Answer:
@@ -125,12 +146,18 @@ def _dock_one(robot: Robot, static: _Static, key, fld, p: _Problem) -> _Answer:
     res = anneal.run_fn(k_anneal, fn, p.lower, p.upper, static.anneal, x0=x0)
     q = res.x.at[2].set(costs.wrap_angle(res.x[2]))
     traj, wp_clear, reached, traj_evals = _trajectory(robot, static, k_traj, fld, p, q)
+    chains = None
+    if static.alternatives:  # the best other chains, judged like the answer
+        _, idx = jax.lax.top_k(-res.chains_f, static.alternatives)
+        cq = res.chains_x[idx].at[:, 2].set(costs.wrap_angle(res.chains_x[idx, 2]))
+        chains = jax.vmap(lambda qi: _verify(robot, static, fld, p, qi))(cq)
     return _verify(robot, static, fld, p, q)._replace(
         trajectory=traj,
         waypoint_clearance=wp_clear,
         reached=reached,
         steps=res.steps,
         evaluations=res.evaluations + traj_evals,
+        chains=chains,
     )
 
 
@@ -143,6 +170,8 @@ def _verify(robot: Robot, static: _Static, fld, p: _Problem, q) -> _Answer:
     d = _clearances(robot, fld, p, q)
     i = jnp.argmin(d)
     zero = jnp.zeros((), jnp.int32)
+    to_limit = jnp.minimum(q[3:] - p.lower[3:], p.upper[3:] - q[3:])
+    j = jnp.argmin(to_limit)
     return _Answer(
         q=q,
         cost=cost,
@@ -157,6 +186,9 @@ def _verify(robot: Robot, static: _Static, fld, p: _Problem, q) -> _Answer:
         reached=jnp.ones((), bool),
         steps=zero,
         evaluations=zero,
+        region_violation=region_lib.violation(p.region, q, np.asarray(static.footprint)),
+        limit_margin=to_limit[j],
+        limit_joint=j + 3,
     )
 
 
@@ -192,6 +224,7 @@ def _trajectory(robot: Robot, static: _Static, key, fld, p: _Problem, goal):
             collision=costs.collision(p.params.eps0, w.collision, p.params.contact_radius),
             margin=costs.margin(p.params.r_min, p.params.r_max, w.margin),
             smoothness=costs.smoothness(w.smoothness),
+            region=region_lib.region_term(w.region, np.asarray(static.footprint)),
         )
         to_goal = delta(prev, goal)
         direct = prev + jnp.clip(to_goal, -p.step, p.step)
@@ -219,8 +252,14 @@ def _trajectory(robot: Robot, static: _Static, key, fld, p: _Problem, goal):
 
 @partial(jax.jit, static_argnames=("robot", "static"))
 def _dock_many(robot: Robot, static: _Static, keys, fld, problems: _Problem) -> _Answer:
-    """``_dock_one`` over a leading batch axis of keys and problems, one compiled call."""
-    return jax.vmap(lambda k, p: _dock_one(robot, static, k, fld, p))(keys, problems)
+    """``_dock_one`` over a leading batch axis of keys and problems, one compiled call.
+
+    ``fld`` is one field shared by every problem, or (many worlds) fields stacked along a
+    leading batch axis, one per problem.
+    """
+    batched = fld.values.ndim == 4
+    one = partial(_dock_one, robot, static)
+    return jax.vmap(one, in_axes=(0, 0 if batched else None, 0))(keys, fld, problems)
 
 
 @partial(jax.jit, static_argnames=("robot",))
@@ -319,7 +358,49 @@ def _offsets(robot: Robot, arm_offset) -> np.ndarray:
     return off
 
 
-def _problem(robot, config, target, start, arm, arm_offset, pin_base=None) -> _Problem:
+_FOOTPRINTS: weakref.WeakKeyDictionary = weakref.WeakKeyDictionary()
+_ANYWHERE = region_lib.RegionField(
+    values=np.zeros((2, 2), np.float32),
+    origin=np.zeros(2, np.float32),
+    cell_size=np.float32(1.0),
+    far=np.float32(0.0),
+)
+
+
+def _footprint(robot: Robot) -> np.ndarray:
+    if robot not in _FOOTPRINTS:
+        _FOOTPRINTS[robot] = footprint_points(robot)
+    return _FOOTPRINTS[robot]
+
+
+def resolve_region(scene: Scene, region: Any, min_floor_area: float = 1.0):
+    """The region a problem uses: the given BaseRegion; by default the scene's observed floor
+    when its floor points cover at least ``min_floor_area`` m^2 (5 cm cells), so that a few low
+    points (table feet) are not mistaken for a scanned floor; else none ("anywhere")."""
+    if isinstance(region, BaseRegion):
+        return region
+    if region is None and len(scene.floor_points):
+        cells = np.unique(np.floor(scene.floor_points[:, :2] / 0.05).astype(np.int64), axis=0)
+        if len(cells) * 0.05**2 >= min_floor_area:
+            return BaseRegion.from_floor(scene.floor_points)
+    return None
+
+
+def _region_field(region: BaseRegion | None) -> region_lib.RegionField:
+    """The region's field padded to a bucketed grid shape (far beyond its edge)."""
+    if region is None:
+        return _ANYWHERE
+    f = region.field
+    nx, ny = f.values.shape
+    values = np.pad(
+        np.asarray(f.values),
+        ((0, bucket(nx) - nx), (0, bucket(ny) - ny)),
+        constant_values=float(f.far),
+    )
+    return f._replace(values=values)
+
+
+def _problem(robot, config, target, start, arm, arm_offset, pin_base=None, region=None) -> _Problem:
     lower, upper = _search_box(robot, target, config.search_radius, pin_base)
     step = np.full(robot.dof, config.max_joint_step, np.float32)
     step[:3] = config.max_base_step
@@ -334,11 +415,21 @@ def _problem(robot, config, target, start, arm, arm_offset, pin_base=None) -> _P
         reach_tol=np.float32(config.reach_tol),
         step=step,
         point_radii=(config.query_inflation * robot.query_radii).astype(np.float32),
+        region=_region_field(region),
     )
 
 
 def _stack(items: Sequence[_Problem]) -> _Problem:
-    return jax.tree.map(lambda *a: np.stack(a), *items)
+    """Problems stacked along a new leading axis; region grids padded to one shape."""
+    shape = np.max([np.shape(p.region.values) for p in items], axis=0)
+
+    def pad(p: _Problem) -> _Problem:
+        v = np.asarray(p.region.values)
+        widths = ((0, shape[0] - v.shape[0]), (0, shape[1] - v.shape[1]))
+        far = float(p.region.far)
+        return p._replace(region=p.region._replace(values=np.pad(v, widths, constant_values=far)))
+
+    return jax.tree.map(lambda *a: np.stack(a), *map(pad, items))
 
 
 def _arms(robot: Robot, arm) -> list[int]:
@@ -367,70 +458,148 @@ def compile_count(robot: Robot) -> int:
     return len(_COMPILED.get(robot, {}))
 
 
-def _run(robot, scene, config, problems: list[_Problem], seed: int, extra_terms):
-    """Solve a list of problems in one compiled call; returns host arrays and timings."""
-    static = _static(config, extra_terms)
-    keys = jax.random.split(jax.random.key(seed), len(problems))
-    batch = _stack(problems)
-    fn, compile_seconds = _compiled(robot, static, keys, scene.field, batch)
+def _run(robot, fld, config, problems: list[_Problem], seed: int, extra_terms):
+    """Solve a list of problems in one compiled call; returns host arrays and timings.
+
+    Problem i draws its randomness from ``seed + i``. ``fld``: a shared field, or a list of
+    fields of one shape, one per problem (many worlds).
+    """
+    static = _static(robot, config, extra_terms)
+    n = len(problems)
+    size = batch_bucket(n)
+    keys = jax.vmap(jax.random.key)(seed + np.arange(size, dtype=np.uint32))
+    batch = _stack(problems + problems[-1:] * (size - n))  # padded rows are discarded
+    if isinstance(fld, list):
+        fld = jax.tree.map(lambda *a: jnp.stack(a), *(fld + fld[-1:] * (size - n)))
+    fn, compile_seconds = _compiled(robot, static, keys, fld, batch)
     t0 = time.perf_counter()
-    out = jax.device_get(fn(keys, scene.field, batch))
+    out = jax.device_get(fn(keys, fld, batch))
+    out = jax.tree.map(lambda a: a[:n], out)
     return out, time.perf_counter() - t0, compile_seconds
+
+
+def batch_bucket(n: int) -> int:
+    """Batch sizes are padded to a power of two, so nearby sizes share one compiled program."""
+    return 1 << max(0, (n - 1).bit_length())
 
 
 def _result(robot, config, out: _Answer, i: int, arm: int, target, stats: dict) -> DockingResult:
     pick = jax.tree.map(lambda a: np.asarray(a[i]), out)
-    r_min, r_max = config.margin_bounds(robot)
-    reasons = _reasons(robot, config, pick, r_min, r_max)
-    q = pick.q.astype(np.float64)
+    result = _judge(robot, config, pick, arm, target, stats)
     clear_wp = pick.waypoint_clearance[1:]
-    traj_note = ""
+    note = ""
     if not bool(pick.reached):
-        traj_note = f"trajectory did not reach the docking pose in {config.trajectory_steps} steps"
+        note = f"trajectory did not reach the docking pose in {config.trajectory_steps} steps"
     elif clear_wp.size and clear_wp.min() < config.eps0:
         k = int(np.argmin(clear_wp)) + 1
-        traj_note = f"trajectory waypoint {k} has clearance {clear_wp.min() * 100:.1f} cm"
+        note = f"trajectory waypoint {k} has clearance {clear_wp.min() * 100:.1f} cm"
+    result.stats.update(
+        annealing_steps=int(pick.steps),
+        evaluations=int(pick.evaluations),
+        trajectory_ok=not note,
+        trajectory_note=note,
+    )
+    if pick.chains is not None:
+        result.alternatives = _alternatives(robot, config, pick.chains, arm, target, result)
+    return result
+
+
+def _judge(robot, config, a: _Answer, arm: int, target, stats: dict) -> DockingResult:
+    """A DockingResult from one answer's numbers: the report, the reasons, the verdict."""
+    report = _report(robot, config, a)
+    reasons = [c["why"] for c in report.values() if not c["ok"]]
+    q = a.q.astype(np.float64)
     return DockingResult(
         q=q,
         base=q[:3],
         arm=q[3:],
         arm_name=robot.arm_names[arm],
-        keypoint=pick.keypoint.astype(np.float64),
+        keypoint=a.keypoint.astype(np.float64),
         target=np.asarray(target, np.float64),
-        reach_error=float(pick.reach_error),
-        clearance=float(pick.clearance),
-        radius=float(pick.radius),
+        reach_error=float(a.reach_error),
+        clearance=float(a.clearance),
+        radius=float(a.radius),
         feasible=not reasons,
         reason="; ".join(reasons),
-        terms={k: float(v) for k, v in pick.terms.items()},
-        cost=float(pick.cost),
-        trajectory=pick.trajectory.astype(np.float64),
-        stats={
-            **stats,
-            "annealing_steps": int(pick.steps),
-            "evaluations": int(pick.evaluations),
-            "trajectory_ok": not traj_note,
-            "trajectory_note": traj_note,
-            "closest_geom": robot.model.geom(int(pick.closest_geom)).name,
-        },
+        terms={k: float(v) for k, v in a.terms.items()},
+        cost=float(a.cost),
+        trajectory=a.trajectory.astype(np.float64),
+        stats={**stats, "closest_geom": robot.model.geom(int(a.closest_geom)).name},
+        report=report,
     )
 
 
-def _reasons(robot, config, a: _Answer, r_min: float, r_max: float) -> list[str]:
-    reasons = []
-    if a.reach_error > config.reach_tol:
-        reasons.append(
-            f"reach error {a.reach_error * 100:.1f} cm > reach_tol {config.reach_tol * 100:.1f} cm"
-        )
-    if a.clearance < config.eps0:
-        geom = robot.model.geom(int(a.closest_geom)).name
-        reasons.append(
-            f"clearance {a.clearance * 100:.1f} cm < eps0 {config.eps0 * 100:.1f} cm "
-            f"(geom {geom!r})"
-        )
-    if not r_min - 1e-6 <= a.radius <= r_max + 1e-6:
-        reasons.append(f"radius {a.radius:.3f} m outside [r_min, r_max] = [{r_min}, {r_max}]")
-    return reasons
+def _report(robot, config, a: _Answer) -> dict[str, dict]:
+    """Every criterion: its value, threshold, margin (positive = satisfied) and verdict."""
+    r_min, r_max = config.margin_bounds(robot)
+    geom = robot.model.geom(int(a.closest_geom)).name
+    reach, clear, radius = float(a.reach_error), float(a.clearance), float(a.radius)
+    outside = float(a.region_violation)
+    joint = robot.joint_names[int(a.limit_joint)]
+    rows = {
+        "reach_error": (
+            reach,
+            config.reach_tol,
+            config.reach_tol - reach,
+            f"reach error {reach * 100:.1f} cm > reach_tol {config.reach_tol * 100:.1f} cm",
+        ),
+        "clearance": (
+            clear,
+            config.eps0,
+            clear - config.eps0,
+            f"clearance {clear * 100:.1f} cm < eps0 {config.eps0 * 100:.1f} cm (geom {geom!r})",
+        ),
+        "radius": (
+            radius,
+            [r_min, r_max],
+            min(radius - r_min, r_max - radius),
+            f"radius {radius:.3f} m outside [r_min, r_max] = [{r_min}, {r_max}]",
+        ),
+        "base_region": (
+            outside,
+            0.0,
+            -outside,
+            f"base footprint {outside * 100:.1f} cm outside the allowed region",
+        ),
+        "joint_limits": (
+            float(a.limit_margin),
+            0.0,
+            float(a.limit_margin),
+            f"joint {joint!r} beyond its limits",
+        ),
+    }
+    report = {}
+    for name, (value, threshold, margin, why) in rows.items():
+        ok = margin >= (-1e-3 if name == "base_region" else -1e-6)
+        report[name] = {
+            "value": value,
+            "threshold": threshold,
+            "margin": margin,
+            "ok": ok,
+            "why": "" if ok else why,
+        }
+    report["clearance"]["geom"] = geom
+    report["joint_limits"]["joint"] = joint
+    return report
+
+
+def _alternatives(robot, config, chains: _Answer, arm, target, best: DockingResult) -> list:
+    """Up to ``config.alternatives`` feasible chain ends, each at least ``min_separation`` from
+    the answer and from each other in base position, cheapest first."""
+    picked, taken = [], [best.base[:2]] if best.feasible else []
+    for c in np.argsort(chains.cost):
+        one = jax.tree.map(lambda a, c=c: a[c], chains)
+        xy = np.asarray(one.q[:2], np.float64)
+        if any(np.linalg.norm(xy - t) < config.min_separation for t in taken):
+            continue
+        candidate = _judge(robot, config, one, arm, target, {})
+        if candidate.feasible:
+            candidate.trajectory = np.stack([best.trajectory[0], candidate.q])
+            picked.append(candidate)
+            taken.append(xy)
+        if len(picked) == config.alternatives:
+            break
+    return picked
 
 
 def _choose(results: list[DockingResult]) -> DockingResult:
@@ -463,13 +632,45 @@ def solve(
         seed,
         arm=problem.arm,
         arm_offset=problem.arm_offset,
+        base_region=problem.base_region,
         extra_terms=extra_terms,
     )[0]
 
 
+def world_field(robot: Robot, scene: Scene, target: Any, config: SolverConfig) -> field_lib.Field:
+    """The scene's field cropped to a box around ``target`` that holds every robot pose the
+    search can reach; boxes of one size give fields of one shape (for many-worlds batches)."""
+    horizontal, top = robot.extent
+    half = config.search_radius + horizontal + 0.05
+    t = np.asarray(target, dtype=np.float64)
+    bounds = np.array([[t[0] - half, t[1] - half, 0.0], [t[0] + half, t[1] + half, top + 0.1]])
+    cropped = Scene.from_points(
+        scene.points,
+        voxel_size=scene.voxel_size,
+        bounds=bounds,
+        floor_height=None,
+        truncation=scene.truncation,
+        max_voxels=scene.max_voxels,
+    )
+    return cropped.field
+
+
+def _fields(robot, scene, targets, config):
+    """The shared field, or one cropped field per target when ``scene`` is a sequence."""
+    if isinstance(scene, Scene):
+        return scene.field
+    scenes_ = list(scene)
+    if len(scenes_) != len(targets) or not all(isinstance(s, Scene) for s in scenes_):
+        raise ValueError(
+            f"scene must be a Scene or a sequence of {len(targets)} Scenes (one per target), "
+            f"got {type(scene).__name__} of length {len(scenes_)}"
+        )
+    return [world_field(robot, s, t, config) for s, t in zip(scenes_, targets, strict=True)]
+
+
 def solve_batch(
     robot: Robot,
-    scene: Scene,
+    scene: Scene | Sequence[Scene],
     targets: Any,
     starts: Any = None,
     config: SolverConfig | None = None,
@@ -477,9 +678,15 @@ def solve_batch(
     *,
     arm: str | int | None = None,
     arm_offset: Any = None,
+    base_region: Any = None,
     extra_terms: dict[str, costs.Term] | None = None,
 ) -> list[DockingResult]:
-    """Solve B problems (targets (B, 3), starts (B, dof) or None) in one compiled call."""
+    """Solve B problems (targets (B, 3), starts (B, dof) or None) in one compiled call.
+
+    ``scene`` is one Scene shared by all problems, or a sequence of B Scenes, one per problem
+    (many worlds): each is cropped around its target to one grid shape and the B problems
+    still run as one compiled, vmapped call. Problem i uses seed ``seed + i``.
+    """
     config = config or SolverConfig()
     targets = as_targets(targets)
     if starts is None or all(s is None for s in starts):
@@ -490,12 +697,17 @@ def solve_batch(
         )
     starts = [check_start(robot, s) for s in starts]
     arms = _arms(robot, arm)
+    check_region(base_region)
+    worlds = list(scene) if not isinstance(scene, Scene) else [scene] * len(targets)
     problems = [
-        _problem(robot, config, t, s, a, arm_offset)
-        for t, s in zip(targets, starts, strict=True)
+        _problem(robot, config, t, s, a, arm_offset, region=resolve_region(w, base_region))
+        for t, s, w in zip(targets, starts, worlds, strict=False)
         for a in arms
     ]
-    out, seconds, compile_seconds = _run(robot, scene, config, problems, seed, extra_terms)
+    fld = _fields(robot, scene, targets, config)
+    if isinstance(fld, list):
+        fld = [f for f in fld for _ in arms]
+    out, seconds, compile_seconds = _run(robot, fld, config, problems, seed, extra_terms)
     stats = {"seconds": seconds, "compile_seconds": compile_seconds, "batch": len(problems)}
     results = []
     for b, target in enumerate(targets):
@@ -516,6 +728,7 @@ def solve_sequence(
     seed: int = 0,
     *,
     arm: str | int | None = None,
+    base_region: Any = None,
 ) -> tuple[list[DockingResult], np.ndarray]:
     """Dock for each subtask's target in turn, each from the previous docking pose.
 
@@ -527,12 +740,9 @@ def solve_sequence(
     current = check_start(robot, start)
     results, path = [], [current[None].astype(np.float64)]
     for i, target in enumerate(targets):
-        pinned = _solve_pinned(robot, scene, target, current, config, seed + i, arm)
-        res = (
-            pinned
-            if pinned.feasible
-            else solve(robot, scene, DockingProblem(target, current, arm), config, seed + i)
-        )
+        pinned = _solve_pinned(robot, scene, target, current, config, seed + i, arm, base_region)
+        problem = DockingProblem(target, current, arm, base_region=base_region)
+        res = pinned if pinned.feasible else solve(robot, scene, problem, config, seed + i)
         res.stats["base_moved"] = not pinned.feasible
         results.append(res)
         path.append(res.trajectory[1:])
@@ -540,20 +750,26 @@ def solve_sequence(
     return results, np.concatenate(path, axis=0)
 
 
-def _solve_pinned(robot, scene, target, start, config, seed, arm) -> DockingResult:
+def _solve_pinned(robot, scene, target, start, config, seed, arm, region) -> DockingResult:
     arms = _arms(robot, arm)
-    problems = [_problem(robot, config, target, start, a, None, pin_base=start[:3]) for a in arms]
-    out, seconds, compile_seconds = _run(robot, scene, config, problems, seed, None)
+    region = resolve_region(scene, region)
+    problems = [
+        _problem(robot, config, target, start, a, None, pin_base=start[:3], region=region)
+        for a in arms
+    ]
+    out, seconds, compile_seconds = _run(robot, scene.field, config, problems, seed, None)
     stats = {"seconds": seconds, "compile_seconds": compile_seconds, "batch": len(problems)}
     best = _choose([_result(robot, config, out, j, a, target, stats) for j, a in enumerate(arms)])
     best.q[:3] = start[:3]  # base is a view of q
     return best
 
 
-def _single_problem(robot, config, problem: DockingProblem) -> tuple[_Problem, int]:
+def _single_problem(robot, scene, config, problem: DockingProblem) -> tuple[_Problem, int]:
     start = check_start(robot, problem.start)
     arm = _arms(robot, problem.arm)[0]
-    return _problem(robot, config, problem.target, start, arm, problem.arm_offset), arm
+    region = resolve_region(scene, problem.base_region) if scene is not None else None
+    p = _problem(robot, config, problem.target, start, arm, problem.arm_offset, region=region)
+    return p, arm
 
 
 def search_box(
@@ -561,7 +777,7 @@ def search_box(
 ) -> tuple[np.ndarray, np.ndarray]:
     """(dof,) lower and upper bounds of the docking search: base within ``search_radius`` of
     the target, yaw on the circle, arm joints within their limits."""
-    p, _ = _single_problem(robot, config or SolverConfig(), problem)
+    p, _ = _single_problem(robot, None, config or SolverConfig(), problem)
     return np.asarray(p.lower), np.asarray(p.upper)
 
 
@@ -576,8 +792,8 @@ def verify(
     """The DockingResult of a given docking configuration ``q`` (dof,), judged exactly as the
     solver judges its own answers (trajectory: the start and ``q`` only). For other solvers."""
     config = config or SolverConfig()
-    p, arm = _single_problem(robot, config, problem)
-    static = _static(config, None)
+    p, arm = _single_problem(robot, scene, config, problem)
+    static = _static(robot, config, None)
     q = np.asarray(q, np.float32)[None]
     out = jax.device_get(_verify_many(robot, static, scene.field, p, q))
     out = out._replace(trajectory=np.stack([np.asarray(p.start)[None], q], axis=1))
@@ -598,7 +814,7 @@ def evaluate(
     q = np.asarray(q, dtype=np.float32)
     if q.shape[-1:] != (robot.dof,):
         raise ValueError(f"q must have shape (..., {robot.dof}), got {q.shape}")
-    p, _ = _single_problem(robot, config, problem)
-    static = _static(config, extra_terms)
+    p, _ = _single_problem(robot, scene, config, problem)
+    static = _static(robot, config, extra_terms)
     total, terms = jax.device_get(_evaluate_many(robot, static, scene.field, p, q))
     return np.asarray(total), {k: np.asarray(v) for k, v in terms.items()}

@@ -1,0 +1,429 @@
+"""Vectorised generalised simulated annealing (dual annealing) over box bounds.
+
+The SciPy ``dual_annealing`` algorithm (Xiang et al. 1997) run as many chains at once, each
+drawing many proposals per step:
+
+    state = init(key, fn, lower, upper, config)            # pure
+    state = step(key, state, fn, lower, upper, config)     # pure, one step
+    result = run(key, fn, lower, upper, config)            # compiled loop until it stops
+
+The objective convention: ``fn`` maps a batch of points ``x (..., d)`` to costs ``(...)``; it is
+called on ``(num_chains, proposals_per_chain, d)`` for proposals, ``(num_chains, d)`` at init
+and on single points ``(d,)`` (under ``vmap``) with ``jax.grad`` for the local refinement, so it
+must be differentiable. Data that change between calls without changing shapes go in ``args``,
+an optional pytree of arrays: with ``args=None`` the objective is called as ``fn(x)``, otherwise
+as ``fn(x, args)``. ``fn`` and ``config`` are static (``fn`` is hashed by identity), ``lower``,
+``upper``, ``args`` and ``x0`` are traced, so a second ``run`` with new data of the same shapes
+does not recompile. NaN costs count as +inf.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+from collections.abc import Callable
+from functools import partial
+from typing import Any, NamedTuple
+
+import jax
+import jax.numpy as jnp
+
+from motojax.kernels import anneal as K
+
+Objective = Callable[..., jax.Array]
+
+
+def _positive_int(name: str, value: Any) -> None:
+    if isinstance(value, bool) or not isinstance(value, int) or value < 1:
+        raise ValueError(f"{name} must be a positive int, got {value!r}")
+
+
+def _count(name: str, value: Any, most: int | None = None) -> None:
+    if isinstance(value, bool) or not isinstance(value, int) or value < 0:
+        raise ValueError(f"{name} must be a non-negative int, got {value!r}")
+    if most is not None and value > most:
+        raise ValueError(f"{name} must be <= {most} (num_chains), got {value!r}")
+
+
+def _real(name: str, value: Any) -> float:
+    if isinstance(value, bool) or not isinstance(value, int | float) or not math.isfinite(value):
+        raise ValueError(f"{name} must be a finite float, got {value!r}")
+    return float(value)
+
+
+@dataclasses.dataclass(frozen=True)
+class AnnealConfig:
+    """Static settings of the annealer (hashable; they fix shapes and loop lengths).
+
+    num_chains: chains run in parallel.
+    proposals_per_chain: proposals each chain draws per step; the first half move every
+        coordinate, the second half one coordinate each (SciPy's two kinds of visit).
+    max_steps: annealing steps at most.
+    patience: stop once the best cost has not improved by more than ``tol`` for this many steps.
+    tol: absolute improvement of the best cost that resets the patience counter.
+    visit: q_v of the Tsallis visiting distribution, in (1, 3); heavier tails when larger.
+    accept: q_a of the generalised acceptance, < 1; lower accepts fewer uphill moves.
+    initial_temp: T0 of the visiting temperature schedule. Visits are in box units: from
+        T0 = 5230 the median visit is ~1e11 box widths at the first step, ~100 after 200
+        steps, ~2 after 500 and ~0.1 after 1000, so a short run resamples coordinates
+        uniformly (which measured best on the benchmarks); a lower T0 narrows visits sooner.
+    restart_temp_ratio: re-anneal (restart the schedule, chains back to the best point) when
+        the temperature falls below this fraction of T0, in (0, 1).
+    local_every: refine with L-BFGS after every this many steps, and when the run stops.
+    local_steps: L-BFGS iterations per refinement at most (0 turns local search off).
+    local_chains: the best this many chains are refined (0 turns local search off).
+    local_lr: longest first L-BFGS step, in box units (optax caps that step at unit norm),
+        so that a refinement starts inside the basin it was given; for "adam", its step size.
+    local_method: "lbfgs" (optax L-BFGS, the role L-BFGS-B plays in SciPy) or "adam"
+        (``local_steps`` projected Adam steps: a fixed-length scan, several times cheaper to
+        compile when the objective is large).
+    """
+
+    num_chains: int = 64
+    proposals_per_chain: int = 64
+    max_steps: int = 1000
+    patience: int = 200
+    tol: float = 1e-6
+    visit: float = 2.62
+    accept: float = -5.0
+    initial_temp: float = 5230.0
+    restart_temp_ratio: float = 2e-5
+    local_every: int = 10
+    local_steps: int = 30
+    local_chains: int = 4
+    local_lr: float = 0.05
+    local_method: str = "lbfgs"
+
+    def __post_init__(self):
+        for name in ("num_chains", "proposals_per_chain", "max_steps", "patience", "local_every"):
+            _positive_int(name, getattr(self, name))
+        _count("local_steps", self.local_steps)
+        _count("local_chains", self.local_chains, self.num_chains)
+        if _real("tol", self.tol) < 0.0:
+            raise ValueError(f"tol must be >= 0, got {self.tol!r}")
+        if not 1.0 < _real("visit", self.visit) < 3.0:
+            raise ValueError(f"visit must be in (1, 3), got {self.visit!r}")
+        if _real("accept", self.accept) >= 1.0:
+            raise ValueError(f"accept must be < 1, got {self.accept!r}")
+        if _real("initial_temp", self.initial_temp) <= 0.0:
+            raise ValueError(f"initial_temp must be > 0, got {self.initial_temp!r}")
+        if not 0.0 < _real("restart_temp_ratio", self.restart_temp_ratio) < 1.0:
+            raise ValueError(
+                f"restart_temp_ratio must be in (0, 1), got {self.restart_temp_ratio!r}"
+            )
+        if _real("local_lr", self.local_lr) <= 0.0:
+            raise ValueError(f"local_lr must be > 0, got {self.local_lr!r}")
+        if self.local_method not in ("lbfgs", "adam"):
+            raise ValueError(f"local_method must be 'lbfgs' or 'adam', got {self.local_method!r}")
+
+    @property
+    def evaluations_per_step(self) -> int:
+        """Objective evaluations of one annealing step (all chains' proposals)."""
+        return self.num_chains * self.proposals_per_chain
+
+
+class State(NamedTuple):
+    """Annealer state (all leaves arrays; d = number of coordinates, C = num_chains).
+
+    x: (C, d) current point of each chain.
+    f: (C,) cost at ``x``.
+    best_x: (d,) best point seen.
+    best_f: () its cost.
+    step: () annealing steps done.
+    anneal_step: () steps since the temperature schedule last (re)started.
+    restarts: () re-annealings so far.
+    stall: () steps since the best cost last improved by more than ``tol``.
+    stall_f: () the best cost at that improvement.
+    evaluations: () objective values computed (proposals, init and local search).
+    gradients: () gradient evaluations (local search).
+    """
+
+    x: jax.Array
+    f: jax.Array
+    best_x: jax.Array
+    best_f: jax.Array
+    step: jax.Array
+    anneal_step: jax.Array
+    restarts: jax.Array
+    stall: jax.Array
+    stall_f: jax.Array
+    evaluations: jax.Array
+    gradients: jax.Array
+
+
+class Result(NamedTuple):
+    """Outcome of ``run``.
+
+    x: (d,) best point found. f: () its cost. steps: () annealing steps run.
+    evaluations: () objective values computed. gradients: () gradient evaluations.
+    restarts: () re-annealings. converged: () True when stopped by ``patience``, False when
+    ``max_steps`` ran out. chains_x: (C, d) and chains_f: (C,) where each chain ended (other
+    local optima: a caller can offer them as alternatives).
+    """
+
+    x: jax.Array
+    f: jax.Array
+    steps: jax.Array
+    evaluations: jax.Array
+    gradients: jax.Array
+    restarts: jax.Array
+    converged: jax.Array
+    chains_x: jax.Array
+    chains_f: jax.Array
+
+
+def _bind(fn: Objective, args: Any) -> Callable[[jax.Array], jax.Array]:
+    """The objective as a function of x alone, with NaN read as +inf."""
+
+    def objective(x: jax.Array) -> jax.Array:
+        f = fn(x) if args is None else fn(x, args)
+        return jnp.where(jnp.isnan(f), jnp.inf, f)
+
+    return objective
+
+
+def _bounds(lower: jax.Array, upper: jax.Array) -> tuple[jax.Array, jax.Array]:
+    """Bounds as floating (d,) arrays; shapes are static, so a mismatch raises at trace time."""
+    lower, upper = jnp.asarray(lower), jnp.asarray(upper)
+    dtype = jnp.promote_types(jnp.result_type(lower, upper), jnp.float32)
+    lower, upper = lower.astype(dtype), upper.astype(dtype)
+    if lower.ndim != 1 or lower.shape != upper.shape:
+        raise ValueError(
+            f"lower and upper must both have shape (d,), got {lower.shape} and {upper.shape}"
+        )
+    return lower, upper
+
+
+def _to_box(x: jax.Array, lower: jax.Array, upper: jax.Array) -> jax.Array:
+    return (x - lower) / (upper - lower)
+
+
+def _from_box(u: jax.Array, lower: jax.Array, upper: jax.Array) -> jax.Array:
+    return lower + (upper - lower) * u
+
+
+def init(
+    key: jax.Array,
+    fn: Objective,
+    lower: jax.Array,
+    upper: jax.Array,
+    config: AnnealConfig,
+    *,
+    args: Any = None,
+    x0: jax.Array | None = None,
+) -> State:
+    """Start ``num_chains`` chains at uniform random points of the box [lower, upper] (d,)
+    (upper > lower: bounds are traced, so this is not checked).
+
+    x0: optional warm start, (d,) or (k, d) with k <= num_chains; it replaces the first k
+    chains (clipped into the box). Costs ``num_chains`` evaluations.
+    """
+    lower, upper = _bounds(lower, upper)
+    d = lower.shape[-1]
+    u = jax.random.uniform(key, (config.num_chains, d), dtype=lower.dtype)
+    x = _from_box(u, lower, upper)
+    if x0 is not None:
+        x0 = jnp.atleast_2d(jnp.asarray(x0, dtype=x.dtype))
+        if x0.ndim != 2 or x0.shape[1] != d or x0.shape[0] > config.num_chains:
+            raise ValueError(
+                f"x0 must have shape (d,) or (k, d) with d = {d}, k <= num_chains, got {x0.shape}"
+            )
+        x = x.at[: x0.shape[0]].set(jnp.clip(x0, lower, upper))
+    f = _bind(fn, args)(x)
+    i = jnp.argmin(f)
+    zero = jnp.zeros((), jnp.int32)
+    return State(
+        x=x,
+        f=f,
+        best_x=x[i],
+        best_f=f[i],
+        step=zero,
+        anneal_step=zero,
+        restarts=zero,
+        stall=zero,
+        stall_f=f[i],
+        evaluations=jnp.asarray(config.num_chains, jnp.int32),
+        gradients=zero,
+    )
+
+
+def _best_proposal(x_prop: jax.Array, f_prop: jax.Array) -> tuple[jax.Array, jax.Array]:
+    """Each chain's best proposal: x_prop (C, P, d), f_prop (C, P) -> (C, d), (C,)."""
+    j = jnp.argmin(f_prop, axis=1)
+    f = jnp.take_along_axis(f_prop, j[:, None], axis=1)[:, 0]
+    x = jnp.take_along_axis(x_prop, j[:, None, None], axis=1)[:, 0]
+    return x, f
+
+
+def _anneal(key, state, objective, lower, upper, config) -> State:
+    """One annealing step of every chain: propose, evaluate in one call, accept, track best."""
+    k_prop, k_acc = jax.random.split(key)
+    t0, qv = config.initial_temp, config.visit
+    restart = K.temperature(state.anneal_step, t0, qv) < config.restart_temp_ratio * t0
+    # Re-annealing sends every chain back to the best point (measured better than SciPy's
+    # random restart: on Rastrigin-10D 14/20 against 9/20 with a restart every ~25 steps);
+    # at T0 the chains spread out again at once, visits then being wider than the box.
+    t = jnp.where(restart, 0, state.anneal_step)
+    x_cur = jnp.where(restart, state.best_x, state.x)
+    f_cur = jnp.where(restart, state.best_f, state.f)
+    temp = K.temperature(t, t0, qv)
+    # Half full-vector, half single-coordinate visits, as in SciPy's chain. Of 1/4, 1/2 and
+    # 3/4 full, 1/2 measured best: Rastrigin-10D 20, 20, 9 of 20; Eggholder 11, 13, 13.
+    num = config.proposals_per_chain
+    u = K.propose(k_prop, _to_box(x_cur, lower, upper), temp, qv, num // 2, num)
+    x_prop = _from_box(u, lower, upper)  # (C, P, d)
+    x_new, f_new = _best_proposal(x_prop, objective(x_prop))
+    p = K.accept_probability(f_new - f_cur, temp / (t + 1.0), config.accept)
+    take = (f_new < f_cur) | (jax.random.uniform(k_acc, f_new.shape, f_new.dtype) <= p)
+    x = jnp.where(take[:, None], x_new, x_cur)
+    f = jnp.where(take, f_new, f_cur)
+    state = state._replace(
+        x=x,
+        f=f,
+        step=state.step + 1,
+        anneal_step=t + 1,
+        restarts=state.restarts + restart,
+        evaluations=state.evaluations + config.evaluations_per_step,
+    )
+    return _track_best(state, x, f, config.tol, advance=1)
+
+
+def _track_best(state: State, x: jax.Array, f: jax.Array, tol: float, advance: int) -> State:
+    """Update the best point from candidates x (n, d), f (n,) and the patience counter, which
+    resets on an improvement by more than ``tol`` and otherwise grows by ``advance``."""
+    i = jnp.argmin(f)
+    better = f[i] < state.best_f
+    best_f = jnp.where(better, f[i], state.best_f)
+    best_x = jnp.where(better, x[i], state.best_x)
+    improved = best_f < state.stall_f - tol
+    return state._replace(
+        best_x=best_x,
+        best_f=best_f,
+        stall=jnp.where(improved, 0, state.stall + advance),
+        stall_f=jnp.where(improved, best_f, state.stall_f),
+    )
+
+
+def _refine(state: State, objective, lower, upper, config) -> State:
+    """L-BFGS on the best ``local_chains`` chains; keep a refinement only where it improved.
+
+    The best point is first put back into the worst chain if no chain holds it any more, so
+    it is always among the refined points (SciPy refines its best point and continues from it).
+    """
+    if config.local_chains == 0 or config.local_steps == 0:
+        return state
+    lost = state.best_f < jnp.min(state.f)
+    worst = jnp.argmax(state.f)
+    x = state.x.at[worst].set(jnp.where(lost, state.best_x, state.x[worst]))
+    f = state.f.at[worst].set(jnp.where(lost, state.best_f, state.f[worst]))
+    _, idx = jax.lax.top_k(-f, config.local_chains)
+    if config.local_method == "adam":
+        refine = partial(
+            K.refine_adam,
+            objective,
+            lower=lower,
+            upper=upper,
+            steps=config.local_steps,
+            lr=config.local_lr,
+        )
+    else:
+        refine = partial(
+            K.refine,
+            objective,
+            lower=lower,
+            upper=upper,
+            max_iters=config.local_steps,
+            first_step=config.local_lr,
+        )
+    u_ref, f_ref, evals = jax.vmap(refine)(_to_box(x[idx], lower, upper))
+    keep = f_ref < f[idx]
+    x_ref = jnp.where(keep[:, None], _from_box(u_ref, lower, upper), x[idx])
+    f_ref = jnp.where(keep, f_ref, f[idx])
+    n = jnp.sum(evals).astype(jnp.int32)
+    state = state._replace(
+        x=x.at[idx].set(x_ref),
+        f=f.at[idx].set(f_ref),
+        evaluations=state.evaluations + n,
+        gradients=state.gradients + n,
+    )
+    # A refinement is not a step: it may reset the patience counter but never advances it.
+    return _track_best(state, x_ref, f_ref, config.tol, advance=0)
+
+
+def step(
+    key: jax.Array,
+    state: State,
+    fn: Objective,
+    lower: jax.Array,
+    upper: jax.Array,
+    config: AnnealConfig,
+    *,
+    args: Any = None,
+) -> State:
+    """One annealing step, then an L-BFGS refinement if ``state.step + 1`` is a multiple of
+    ``local_every``. Pure: the same key and state give the same new state."""
+    objective = _bind(fn, args)
+    lower, upper = _bounds(lower, upper)
+    state = _anneal(key, state, objective, lower, upper, config)
+    due = state.step % config.local_every == 0
+    return jax.lax.cond(
+        due, lambda s: _refine(s, objective, lower, upper, config), lambda s: s, state
+    )
+
+
+def _done(state: State, config: AnnealConfig) -> jax.Array:
+    return (state.step >= config.max_steps) | (state.stall >= config.patience)
+
+
+def run_fn(
+    key: jax.Array,
+    fn: Objective,
+    lower: jax.Array,
+    upper: jax.Array,
+    config: AnnealConfig = AnnealConfig(),
+    *,
+    args: Any = None,
+    x0: jax.Array | None = None,
+) -> Result:
+    """Anneal until ``max_steps`` or ``patience`` (un-jitted body of ``run``; jit or vmap it).
+
+    The loop runs epochs of ``local_every`` annealing steps followed by one refinement, so
+    the refinement needs no ``cond`` and stays cheap under ``vmap``; steps after the stop are
+    masked out and not counted. The run always ends with a refinement.
+    lower, upper: (d,) box bounds. x0: optional warm start(s), see ``init``.
+    """
+    lower, upper = _bounds(lower, upper)
+    objective = _bind(fn, args)
+    k_init, k_loop = jax.random.split(key)
+    state = init(k_init, fn, lower, upper, config, args=args, x0=x0)
+
+    def masked_step(s: State, k: jax.Array) -> tuple[State, None]:
+        new = _anneal(k, s, objective, lower, upper, config)
+        return jax.tree.map(partial(jnp.where, _done(s, config)), s, new), None
+
+    def epoch(carry: tuple[jax.Array, State]) -> tuple[jax.Array, State]:
+        k, s = carry
+        k, k_epoch = jax.random.split(k)
+        s, _ = jax.lax.scan(masked_step, s, jax.random.split(k_epoch, config.local_every))
+        return k, _refine(s, objective, lower, upper, config)
+
+    _, state = jax.lax.while_loop(lambda c: ~_done(c[1], config), epoch, (k_loop, state))
+    return Result(
+        x=state.best_x,
+        f=state.best_f,
+        steps=state.step,
+        evaluations=state.evaluations,
+        gradients=state.gradients,
+        restarts=state.restarts,
+        converged=state.stall >= config.patience,
+        chains_x=state.x,
+        chains_f=state.f,
+    )
+
+
+run = jax.jit(run_fn, static_argnames=("fn", "config"))
+run.__doc__ = """Compiled ``run_fn``: ``run(key, fn, lower, upper, config, *, args, x0) -> Result``.
+
+``fn`` and ``config`` are static; everything else is traced, so new bounds, data (``args``) or
+warm starts of the same shapes reuse the compiled program. Usable inside an outer ``jit``.
+"""

@@ -1,0 +1,98 @@
+"""Compile once: the persistent cache across processes, shape buckets, many worlds per call."""
+
+import json
+import os
+import subprocess
+import sys
+
+import numpy as np
+import pytest
+
+import motojax as mj
+from motojax import scenes, solver
+from motojax.scene import bucket
+
+SMALL = dict(
+    num_chains=8,
+    proposals_per_chain=16,
+    max_steps=6,
+    trajectory_steps=4,
+    local_chains=2,
+    local_steps=5,
+)
+
+SOLVE_SCRIPT = """
+import json, sys
+import motojax as mj
+from motojax import scenes
+ps = scenes.generate("fridge", 0)
+scene = mj.Scene.from_points(ps.points, voxel_size=0.04)
+res = mj.solve(mj.load_robot("stretch"), scene, mj.DockingProblem(ps.targets[0]),
+               mj.SolverConfig(**json.loads(sys.argv[1])))
+print(json.dumps({"compile": res.stats["compile_seconds"], "q": res.q.tolist()}))
+"""
+
+
+def _solve_in_fresh_process(cache_dir):
+    env = dict(os.environ, MOTOJAX_CACHE_DIR=str(cache_dir))
+    out = subprocess.run(
+        [sys.executable, "-c", SOLVE_SCRIPT, json.dumps(SMALL)],
+        env=env,
+        capture_output=True,
+        text=True,
+        timeout=900,
+        check=True,
+    )
+    return json.loads(out.stdout.strip().splitlines()[-1])
+
+
+def test_second_process_loads_the_compiled_solver(tmp_path):
+    cold = _solve_in_fresh_process(tmp_path)
+    assert any(tmp_path.iterdir()), "nothing was written to the compilation cache"
+    warm = _solve_in_fresh_process(tmp_path)
+    assert warm["q"] == cold["q"]
+    assert warm["compile"] < 0.5 * cold["compile"], (cold["compile"], warm["compile"])
+
+
+def test_cache_can_be_disabled(tmp_path):
+    env = dict(os.environ, MOTOJAX_CACHE_DIR="off")
+    code = (
+        "import jax, motojax; print(motojax._cache.CACHE_DIR, jax.config.jax_compilation_cache_dir)"
+    )
+    out = subprocess.run(
+        [sys.executable, "-c", code], env=env, capture_output=True, text=True, check=True
+    )
+    assert out.stdout.split()[0] == "None"
+
+
+def test_grid_shapes_fall_in_buckets():
+    assert [bucket(n) for n in (1, 16, 17, 250, 257, 300)] == [16, 16, 32, 256, 320, 320]
+    rng = np.random.default_rng(0)
+    cloud = rng.uniform(0.0, 1.0, size=(2000, 3))
+    a = mj.Scene.from_points(cloud, voxel_size=0.04, floor_height=None)
+    b = mj.Scene.from_points(cloud * 1.1, voxel_size=0.04, floor_height=None)
+    assert a.grid_shape == b.grid_shape == (48, 48, 48)  # nearby sizes share one program
+    assert solver.batch_bucket(3) == 4 and solver.batch_bucket(5) == 8
+
+
+@pytest.fixture(scope="module")
+def worlds():
+    out = []
+    for fam in ("fridge", "shelf", "counter_wall"):
+        ps = scenes.generate(fam, 2)
+        out.append((mj.Scene.from_points(ps.points, voxel_size=0.04), ps.targets[0]))
+    return out
+
+
+def test_many_worlds_match_one_by_one(stretch, worlds):
+    config = mj.SolverConfig(**SMALL)
+    scenes_, targets = zip(*worlds, strict=True)
+    batch = mj.solve_batch(stretch, list(scenes_), np.array(targets), config=config, seed=5)
+    count = solver.compile_count(stretch)
+    for i, (scene, target) in enumerate(worlds):
+        alone = mj.solve_batch(stretch, [scene], [target], config=config, seed=5 + i)[0]
+        np.testing.assert_allclose(batch[i].q, alone.q, atol=1e-4)
+        assert batch[i].feasible == alone.feasible
+    assert solver.compile_count(stretch) == count + 1  # the B=1 program, once
+    with pytest.raises(ValueError, match="sequence of 3 Scenes"):
+        mj.solve_batch(stretch, list(scenes_)[:2], np.array(targets), config=config)

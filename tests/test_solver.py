@@ -1,0 +1,236 @@
+"""The docking solver on procedural scenes, against a brute-force reference; determinism,
+recompilation, trajectories, arms, sequences and impossible problems."""
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+import motojax as mj
+from motojax import scenes, solver
+
+BOUNDS = np.array([[-2.6, -2.6, 0.0], [2.6, 2.6, 2.0]])  # one grid shape for every scene
+
+
+@pytest.fixture(scope="module")
+def config():
+    return mj.SolverConfig()
+
+
+@pytest.fixture(scope="module")
+def family_scenes():
+    out = {}
+    for fam in ("table_room", "counter_wall", "shelf", "fridge", "cluttered_table"):
+        ps = scenes.generate(fam, 1)
+        out[fam] = (ps, mj.Scene.from_points(ps.points, voxel_size=0.02, bounds=BOUNDS))
+    return out
+
+
+def stretch_brute_force(robot, scene, target, config, n_yaw=48, n_wrist=24, n_ext=14):
+    """Every Stretch configuration that puts the keypoint exactly on ``target``, on a grid.
+
+    The base slides and the lift translate the keypoint rigidly, so (yaw, wrist, extension)
+    on a grid fix the rest: base x, y and lift follow in closed form. Returns the best dense
+    clearance (contact region excluded) over grid configurations that also satisfy the lift
+    limits, the search window and the margin bounds; -inf when none does.
+    """
+    yaw, wrist, ext = np.meshgrid(
+        np.linspace(-np.pi, np.pi, n_yaw, endpoint=False),
+        np.linspace(robot.lower[5], robot.upper[5], n_wrist),
+        np.linspace(0.0, robot.upper[4], n_ext),
+        indexing="ij",
+    )
+    q = np.zeros((yaw.size, 6), np.float32)
+    q[:, 2], q[:, 4], q[:, 5] = yaw.ravel(), ext.ravel(), wrist.ravel()
+    kp = np.asarray(jax.jit(robot.keypoints)(q))[:, 0]
+    q[:, :2] = target[:2] - kp[:, :2]
+    q[:, 3] = target[2] - kp[:, 2]
+    r_min, r_max = config.margin_bounds(robot)
+    radius = np.linalg.norm(kp[:, :2], axis=1)
+    ok = (q[:, 3] >= 0) & (q[:, 3] <= robot.upper[3])
+    ok &= np.all(np.abs(q[:, :2] - target[:2]) <= config.search_radius, axis=1)
+    ok &= (radius >= r_min) & (radius <= r_max)
+    if not ok.any():
+        return -np.inf
+    pts = np.asarray(jax.jit(robot.check_points)(q[ok]))
+    d = np.asarray(scene.distance(pts))
+    d = np.where(np.linalg.norm(pts - target, axis=-1) > config.contact_radius, d, np.inf)
+    return float(d.min(axis=1).max())
+
+
+@pytest.fixture(scope="module")
+def family_results(stretch, family_scenes, config):
+    return {
+        fam: mj.solve_batch(stretch, scene, ps.targets, config=config, seed=0)
+        for fam, (ps, scene) in family_scenes.items()
+    }
+
+
+@pytest.mark.parametrize(
+    "fam", ["table_room", "counter_wall", "shelf", "fridge", "cluttered_table"]
+)
+def test_feasible_wherever_brute_force_finds_one(
+    fam, stretch, family_scenes, family_results, config
+):
+    ps, scene = family_scenes[fam]
+    for target, name, res in zip(ps.targets, ps.target_names, family_results[fam], strict=True):
+        best = stretch_brute_force(stretch, scene, target, config)
+        if best >= config.eps0 + 0.01:  # a robustly feasible docking exists
+            assert res.feasible, (fam, name, best, res.reason)
+        if best < config.eps0 - 0.01:  # none exists, even with slack
+            assert not res.feasible and res.reason, (fam, name, best)
+        if res.feasible:
+            assert res.reach_error <= config.reach_tol and res.clearance >= config.eps0
+        assert np.all(np.isfinite(res.q)) and np.isfinite(res.cost)
+
+
+def test_result_fields_are_consistent(stretch, family_scenes, family_results, config):
+    ps, scene = family_scenes["fridge"]
+    res = family_results["fridge"][0]
+    assert res.q.shape == (6,) and np.array_equal(res.base, res.q[:3])
+    kp = np.asarray(stretch.keypoints(res.q))[0]
+    np.testing.assert_allclose(res.keypoint, kp, atol=1e-5)
+    assert res.reach_error == pytest.approx(np.linalg.norm(kp - ps.targets[0]), abs=1e-5)
+    assert res.radius == pytest.approx(np.linalg.norm(kp[:2] - res.q[:2]), abs=1e-5)
+    assert set(res.terms) == {"keypoint", "collision", "smoothness", "margin"}
+    assert res.cost == pytest.approx(sum(res.terms.values()), rel=1e-5)
+    assert res.stats["evaluations"] >= 4096 and res.stats["compile_seconds"] >= 0
+
+
+def test_trajectory_respects_step_limits(stretch, family_scenes, family_results, config):
+    for fam, results in family_results.items():
+        for res in results:
+            traj = res.trajectory
+            assert traj.shape == (config.trajectory_steps + 1, 6)
+            np.testing.assert_allclose(traj[0], stretch.home(), atol=1e-6)
+            step = np.abs(np.diff(traj, axis=0))
+            step[:, 2] = np.abs((np.diff(traj[:, 2]) + np.pi) % (2 * np.pi) - np.pi)
+            assert np.all(step[:, :3] <= config.max_base_step + 1e-5), fam
+            assert np.all(step[:, 3:] <= config.max_joint_step + 1e-5), fam
+            if res.stats["trajectory_ok"]:
+                np.testing.assert_allclose(traj[-1], res.q, atol=1e-4)
+            else:
+                assert res.stats["trajectory_note"]
+
+
+def test_same_seed_same_answer_and_no_recompile(stretch, family_scenes, config):
+    ps, scene = family_scenes["shelf"]
+    problem = mj.DockingProblem(ps.targets[0])
+    a = mj.solve(stretch, scene, problem, config, seed=3)
+    count = solver.compile_count(stretch)
+    b = mj.solve(stretch, scene, problem, config, seed=3)
+    np.testing.assert_array_equal(a.q, b.q)
+    np.testing.assert_array_equal(a.trajectory, b.trajectory)
+    # another target, start and weights of the same shapes: no new program
+    start = solver.free_start(stretch, scene, ps.targets[1])
+    heavier = mj.SolverConfig(weights={"smoothness": 0.1, "margin": 2.0}, eps0=0.04)
+    c = mj.solve(stretch, scene, mj.DockingProblem(ps.targets[1], start=start), heavier, seed=4)
+    assert solver.compile_count(stretch) == count
+    assert c.stats["compile_seconds"] == 0.0 and not np.array_equal(a.q, c.q)
+
+
+def test_seeds_agree_on_a_well_posed_problem(stretch, family_scenes):
+    """The stuck-annealer failure of the paper: different seeds must land together."""
+    ps, scene = family_scenes["fridge"]
+    target = ps.targets[1]
+    start = solver.free_start(stretch, scene, target, seed=1)
+    config = mj.SolverConfig(weights={"smoothness": 0.5})  # a unique optimum near the start
+    bases = [
+        mj.solve(stretch, scene, mj.DockingProblem(target, start), config, seed=s).base
+        for s in range(4)
+    ]
+    spread = max(np.linalg.norm(a[:2] - b[:2]) for a in bases for b in bases)
+    assert spread <= 0.05, bases
+
+
+def test_dual_arm_picks_the_nearer_arm(dual_piper):
+    # a free-standing post with the target on its side, to the robot's left
+    rng = np.random.default_rng(0)
+    post = np.c_[
+        rng.uniform(0.55, 0.65, 4000), rng.uniform(0.5, 0.6, 4000), rng.uniform(0.0, 0.9, 4000)
+    ]
+    scene = mj.Scene.from_points(post, voxel_size=0.02, bounds=BOUNDS)
+    target = np.array([0.55, 0.55, 0.9])
+    config = mj.SolverConfig(search_radius=0.01)  # the base cannot move: the arm choice matters
+    both = mj.solve(dual_piper, scene, mj.DockingProblem(target), config)
+    right = mj.solve(dual_piper, scene, mj.DockingProblem(target, arm="right"), config)
+    assert both.arm_name == "left" and right.arm_name == "right"
+    assert both.reach_error < right.reach_error
+
+
+def test_sequence_keeps_the_base_when_reachable(stretch, family_scenes):
+    ps, scene = family_scenes["counter_wall"]
+    first = ps.targets[0]
+    results, path = mj.solve_sequence(stretch, scene, [first, first + [0.0, 0.0, 0.05]])
+    assert results[0].feasible and results[1].feasible
+    assert results[1].stats["base_moved"] is False
+    np.testing.assert_allclose(results[1].base, results[0].base, atol=1e-6)
+    assert path.shape[1] == 6 and len(path) == 1 + 2 * mj.SolverConfig().trajectory_steps
+
+
+@pytest.mark.parametrize(
+    "case, expect",
+    [("above_reach", "reach error"), ("enclosed_box", ""), ("dense_clutter", "")],
+)
+def test_impossible_problems_are_infeasible_with_a_reason(case, expect, stretch, config):
+    if case == "above_reach":
+        ps = scenes.generate("table_room", 1)
+        target = np.array([0.0, 0.0, 2.4])
+    else:
+        ps = scenes.generate(case, 0)
+        target = ps.targets[0]
+    scene = mj.Scene.from_points(ps.points, voxel_size=0.02, bounds=BOUNDS)
+    res = mj.solve(stretch, scene, mj.DockingProblem(target), config)
+    assert not res.feasible and expect in res.reason and res.reason
+    assert all(np.isfinite(v) for v in (res.reach_error, res.clearance, res.radius, res.cost))
+
+
+def test_arm_offset_moves_the_keypoint(stretch, family_scenes, config):
+    ps, scene = family_scenes["table_room"]
+    target = ps.targets[1]
+    tool = np.array([0.0, -0.08, 0.0])  # a held tool 8 cm beyond the grasp centre
+    res = mj.solve(stretch, scene, mj.DockingProblem(target, arm_offset=tool), config)
+    kin = stretch.kinematics(jnp.asarray(res.q), offsets=jnp.asarray(tool)[None])
+    np.testing.assert_allclose(res.keypoint, np.asarray(kin.keypoints)[0], atol=1e-5)
+    assert res.reach_error <= config.reach_tol
+
+
+@pytest.mark.parametrize(
+    "kwargs, match",
+    [
+        ({"target": (1, 2)}, "target must be 3 finite numbers"),
+        ({"target": (1, np.nan, 2)}, "target must be 3 finite numbers"),
+    ],
+)
+def test_bad_problem(kwargs, match):
+    with pytest.raises(ValueError, match=match):
+        mj.DockingProblem(**kwargs)
+
+
+def test_bad_start_and_targets(stretch, family_scenes):
+    _, scene = family_scenes["table_room"]
+    with pytest.raises(ValueError, match="start must be 6 finite numbers"):
+        mj.solve(stretch, scene, mj.DockingProblem((0, 0, 1), start=np.zeros(4)))
+    bad = stretch.home()
+    bad[3] = 2.0
+    with pytest.raises(ValueError, match="'joint_lift' = 2 is outside its limits"):
+        mj.solve(stretch, scene, mj.DockingProblem((0, 0, 1), start=bad))
+    with pytest.raises(ValueError, match=r"targets must have shape \(B, 3\)"):
+        mj.solve_batch(stretch, scene, np.zeros((2, 2)))
+    with pytest.raises(ValueError, match="arm must be one of"):
+        mj.solve(stretch, scene, mj.DockingProblem((0, 0, 1), arm="left"))
+
+
+@pytest.mark.parametrize(
+    "kwargs, match",
+    [
+        ({"weights": {"keypoint": -1.0}}, r"weights\['keypoint'\] must be a finite number >= 0"),
+        ({"weights": {"speed": 1.0}}, "unknown term 'speed'"),
+        ({"r_min": 0.9, "r_max": 0.5}, "r_min must be <= r_max"),
+        ({"eps0": float("nan")}, "eps0 must be a finite number"),
+        ({"num_chains": 0}, "num_chains must be an int >= 1"),
+    ],
+)
+def test_bad_config(kwargs, match):
+    with pytest.raises(ValueError, match=match):
+        mj.SolverConfig(**kwargs)
