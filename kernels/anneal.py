@@ -197,8 +197,9 @@ def refine(
 def refine_adam(
     fn: Objective, u0: jax.Array, lower: jax.Array, upper: jax.Array, steps: int, lr: float
 ) -> tuple[jax.Array, jax.Array, jax.Array]:
-    """Projected Adam from one point u0 (d,) in box units: ``steps`` updates of length about
-    ``lr`` box widths, each followed by a clip into the box; returns the best iterate seen,
+    """Projected Adam from one point u0 (d,) in box units: ``steps`` updates starting at about
+    ``lr`` box widths and decaying to lr/100, each followed by a clip into the box; returns the
+    best iterate seen,
     its value and the number of value-and-gradient evaluations.
 
     A fixed-length ``scan`` with one gradient in its body: far smaller to compile than the
@@ -206,7 +207,9 @@ def refine_adam(
     """
     objective = _box_objective(fn, lower, upper, 1.0)
     value_and_grad = jax.value_and_grad(objective)
-    opt = optax.adam(lr)
+    # The step shrinks a hundredfold over the run, so the last iterates settle in the basin
+    # instead of circling the minimum at the initial step length.
+    opt = optax.adam(optax.exponential_decay(lr, transition_steps=steps, decay_rate=0.01))
 
     def body(carry, _):
         u, state, best_u, best_f = carry

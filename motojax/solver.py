@@ -443,7 +443,7 @@ _COMPILED: weakref.WeakKeyDictionary = weakref.WeakKeyDictionary()
 def _compiled(robot: Robot, static: _Static, *args):
     """The compiled ``_dock_many`` for these static settings and argument shapes, and the
     seconds spent compiling it now (0.0 when it was compiled before)."""
-    shapes = tuple((a.shape, a.dtype) for a in jax.tree.leaves(args))
+    shapes = tuple((a.shape, a.dtype, getattr(a, "sharding", None)) for a in jax.tree.leaves(args))
     per_robot = _COMPILED.setdefault(robot, {})
     key = (static, jax.tree.structure(args), shapes)
     if key in per_robot:
@@ -466,16 +466,55 @@ def _run(robot, fld, config, problems: list[_Problem], seed: int, extra_terms):
     """
     static = _static(robot, config, extra_terms)
     n = len(problems)
-    size = batch_bucket(n)
+    devices = jax.local_devices()
+    size = -(-batch_bucket(n) // len(devices)) * len(devices)  # a multiple of the devices
     keys = jax.vmap(jax.random.key)(seed + np.arange(size, dtype=np.uint32))
     batch = _stack(problems + problems[-1:] * (size - n))  # padded rows are discarded
     if isinstance(fld, list):
         fld = jax.tree.map(lambda *a: jnp.stack(a), *(fld + fld[-1:] * (size - n)))
+    if len(devices) > 1:
+        keys, fld, batch = _shard(devices, keys, fld, batch)
     fn, compile_seconds = _compiled(robot, static, keys, fld, batch)
+    _check_memory(fn, size)
     t0 = time.perf_counter()
-    out = jax.device_get(fn(keys, fld, batch))
+    try:
+        out = jax.device_get(fn(keys, fld, batch))
+    except jax.errors.JaxRuntimeError as err:
+        if "RESOURCE_EXHAUSTED" not in str(err):
+            raise
+        raise MemoryError(
+            f"solve_batch of {size} problems ran out of device memory; solve fewer problems per "
+            f"call or use a coarser voxel_size / a cropped scene"
+        ) from None
     out = jax.tree.map(lambda a: a[:n], out)
     return out, time.perf_counter() - t0, compile_seconds
+
+
+def _check_memory(fn, size: int) -> None:
+    """A clear error before the run when the compiled program cannot fit the device memory."""
+    stats = jax.local_devices()[0].memory_stats() or {}
+    limit = stats.get("bytes_limit")
+    try:
+        mem = fn.memory_analysis()
+        need = mem.temp_size_in_bytes + mem.argument_size_in_bytes + mem.output_size_in_bytes
+    except (AttributeError, NotImplementedError, TypeError):
+        return
+    if limit and need > limit - stats.get("bytes_in_use", 0):
+        fits = max(1, int(size * (limit - stats.get("bytes_in_use", 0)) / need))
+        raise MemoryError(
+            f"solve_batch of {size} problems needs {need / 2**30:.1f} GiB of device memory; "
+            f"{limit / 2**30:.1f} GiB is available. Solve at most about {fits} problems per call "
+            f"or use a coarser voxel_size / a cropped scene"
+        )
+
+
+def _shard(devices, keys, fld, batch):
+    """Problems spread over all local devices along a 1-D mesh; a shared field replicated."""
+    mesh = jax.sharding.Mesh(np.array(devices), ("batch",))
+    split = jax.sharding.NamedSharding(mesh, jax.sharding.PartitionSpec("batch"))
+    whole = jax.sharding.NamedSharding(mesh, jax.sharding.PartitionSpec())
+    fld = jax.device_put(fld, split if fld.values.ndim == 4 else whole)
+    return jax.device_put(keys, split), fld, jax.device_put(batch, split)
 
 
 def batch_bucket(n: int) -> int:

@@ -92,7 +92,7 @@ def test_result_fields_are_consistent(stretch, family_scenes, family_results, co
     np.testing.assert_allclose(res.keypoint, kp, atol=1e-5)
     assert res.reach_error == pytest.approx(np.linalg.norm(kp - ps.targets[0]), abs=1e-5)
     assert res.radius == pytest.approx(np.linalg.norm(kp[:2] - res.q[:2]), abs=1e-5)
-    assert set(res.terms) == {"keypoint", "collision", "smoothness", "margin"}
+    assert set(res.terms) == {"keypoint", "collision", "smoothness", "margin", "region"}
     assert res.cost == pytest.approx(sum(res.terms.values()), rel=1e-5)
     assert res.stats["evaluations"] >= 4096 and res.stats["compile_seconds"] >= 0
 

@@ -1,0 +1,93 @@
+"""``solve_batch`` wall time against the batch size B, and the card's ceiling numbers.
+
+For each B the docking problems are the targets of procedural scenes (cycled), solved in one
+compiled call on one shared scene grid; the first call of each B compiles (reported apart) and
+the timed calls are warm. On a GPU the run also measures the device's memory bandwidth (a large
+copy) and float32 matmul rate, the two numbers the roofline in benchmarks/GPU.md uses.
+"""
+
+from __future__ import annotations
+
+import time
+from collections.abc import Sequence
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+import motojax as mj
+from benchmarks import common
+
+
+def _targets(n: int) -> tuple[mj.Scene, np.ndarray]:
+    ps = common.procedural("counter_wall", 0)
+    scene = mj.Scene.from_points(ps.points, voxel_size=0.02, bounds=common.BOUNDS)
+    rng = np.random.default_rng(0)
+    jitter = rng.uniform(-0.05, 0.05, size=(n, 3)) * [1, 0, 1]
+    return scene, ps.targets[np.arange(n) % len(ps.targets)] + jitter
+
+
+def _time_batch(robot, scene, targets, config) -> dict:
+    first = mj.solve_batch(robot, scene, targets, config=config, seed=0)
+    times = [
+        mj.solve_batch(robot, scene, targets, config=config, seed=s)[0].stats["seconds"]
+        for s in (1, 2)
+    ]
+    feasible = np.mean([r.feasible for r in first])
+    return {
+        "B": len(targets),
+        "compile_s": first[0].stats["compile_seconds"],
+        "seconds_median": float(np.median(times)),
+        "problems_per_s": len(targets) / float(np.median(times)),
+        "evaluations_per_s": sum(r.stats["evaluations"] for r in first) / float(np.median(times)),
+        "feasible_rate": float(feasible),
+    }
+
+
+def _bandwidth_gbs(n: int = 1 << 28) -> float:
+    x = jnp.ones(n, jnp.float32)
+    copy = jax.jit(lambda a: a * 1.0001)
+    copy(x).block_until_ready()
+    t0 = time.perf_counter()
+    for _ in range(10):
+        y = copy(x)
+    y.block_until_ready()
+    return 10 * 2 * 4 * n / (time.perf_counter() - t0) / 1e9  # read + write
+
+
+def _matmul_tflops(n: int = 8192) -> float:
+    a = jnp.ones((n, n), jnp.float32)
+    mm = jax.jit(lambda a: a @ a)
+    mm(a).block_until_ready()
+    t0 = time.perf_counter()
+    for _ in range(10):
+        b = mm(a)
+    b.block_until_ready()
+    return 10 * 2 * n**3 / (time.perf_counter() - t0) / 1e12
+
+
+def main(argv: Sequence[str] | None = None) -> dict:
+    args = common.parse_args(__doc__, argv)
+    gpu = jax.default_backend() == "gpu"
+    sizes = (1, 16, 64) if args.quick else ((1, 64, 256, 1024, 4096) if gpu else (1, 16, 64))
+    config = common.solver_config(args.quick)
+    robot = common.robot("stretch")
+    scene, targets = _targets(max(sizes))
+    rows = [
+        _time_batch(robot, scene, targets[:b], config)
+        for b in common.progress(sizes, "solve_batch sizes")
+    ]
+    summary = {"largest_B": rows[-1]["B"], "seconds_largest_B": rows[-1]["seconds_median"]}
+    summary["problems_per_s_best"] = max(r["problems_per_s"] for r in rows)
+    for r in rows:
+        if r["B"] == 1024:
+            summary["seconds_B1024"] = r["seconds_median"]
+    if gpu:
+        summary["bandwidth_gbs"] = _bandwidth_gbs()
+        summary["matmul_f32_tflops"] = _matmul_tflops()
+    config_dict = {"sizes": list(sizes), "solver": repr(config), "scene": "counter_wall seed 0"}
+    return common.write_results("solve_batch", args, config_dict, rows, summary)
+
+
+if __name__ == "__main__":
+    main()

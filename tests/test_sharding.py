@@ -1,0 +1,43 @@
+"""solve_batch spread over several devices gives the answers of one device (4 CPU devices
+forced in a subprocess)."""
+
+import json
+import os
+import subprocess
+import sys
+
+SCRIPT = """
+import json, sys
+import jax
+import motojax as mj
+from motojax import scenes
+ps = scenes.generate("counter_wall", 0)
+scene = mj.Scene.from_points(ps.points, voxel_size=0.04)
+config = mj.SolverConfig(num_chains=8, proposals_per_chain=16, max_steps=6, trajectory_steps=4,
+                         local_chains=2, local_steps=5)
+res = mj.solve_batch(mj.load_robot("stretch"), scene, ps.targets[:3], config=config, seed=2)
+print(json.dumps({"devices": jax.local_device_count(), "q": [r.q.tolist() for r in res]}))
+"""
+
+
+def _run(devices: int) -> dict:
+    env = dict(
+        os.environ,
+        MOTOJAX_CACHE_DIR="off",
+        XLA_FLAGS=f"--xla_force_host_platform_device_count={devices}",
+    )
+    out = subprocess.run(
+        [sys.executable, "-c", SCRIPT],
+        env=env,
+        capture_output=True,
+        text=True,
+        timeout=900,
+        check=True,
+    )
+    return json.loads(out.stdout.strip().splitlines()[-1])
+
+
+def test_four_devices_match_one():
+    one, four = _run(1), _run(4)
+    assert one["devices"] == 1 and four["devices"] == 4
+    assert four["q"] == one["q"]

@@ -1,0 +1,92 @@
+"""Plots and GLB export on one solved kitchen problem (compiled once per session: test_cli's
+in-process demo solves the same shapes with the same robot)."""
+
+import numpy as np
+import pytest
+import trimesh
+from matplotlib.figure import Figure
+
+import motojax as mj
+from motojax import cli, viz
+
+
+@pytest.fixture(scope="module")
+def kitchen():
+    ps = mj.scenes.generate("kitchen", 0)
+    return ps, mj.Scene.from_points(ps.points, voxel_size=0.02)
+
+
+@pytest.fixture(scope="module")
+def docked(stretch, kitchen):
+    ps, scene = kitchen
+    target = ps.targets[ps.target_names.index(cli.DEMO_TARGETS[0])]
+    problem = mj.DockingProblem(target=target)
+    return problem, mj.solve(stretch, scene, problem, seed=0)
+
+
+def test_robot_pose_matches_the_solver(stretch, docked):
+    _, result = docked
+    pose = viz.robot_pose(stretch, result.q)
+    np.testing.assert_allclose(pose.keypoints[0], result.keypoint, atol=1e-4)
+    np.testing.assert_allclose(pose.base[:2], result.base[:2], atol=1e-6)
+    assert pose.points.shape == (len(stretch.check_local), 3)
+    assert pose.footprint.shape[1] == 2 and len(pose.footprint) >= 3
+
+
+def test_robot_pose_rejects_a_wrong_shape(stretch):
+    with pytest.raises(ValueError, match="q must have shape"):
+        viz.robot_pose(stretch, np.zeros(stretch.dof + 1))
+
+
+def test_plot_topdown_png(stretch, kitchen, docked, tmp_path):
+    _, scene = kitchen
+    _, result = docked
+    path = tmp_path / "top.png"
+    fig = viz.plot_topdown(stretch, scene, result, path=path, start=stretch.home())
+    assert isinstance(fig, Figure)
+    assert path.stat().st_size > 10_000
+
+
+def test_plot_side_png(stretch, kitchen, docked, tmp_path):
+    ps, _ = kitchen
+    _, result = docked
+    path = tmp_path / "side.png"
+    assert isinstance(viz.plot_side(stretch, result, ps, path=path), Figure)
+    assert path.stat().st_size > 10_000
+
+
+def test_heatmap_is_lowest_near_the_target(stretch, kitchen, docked, tmp_path):
+    _, scene = kitchen
+    problem, result = docked
+    path = tmp_path / "heat.png"
+    fig, heat = viz.docking_heatmap(stretch, scene, problem, extent=1.5, resolution=0.15, path=path)
+    assert isinstance(fig, Figure) and path.stat().st_size > 10_000
+    assert heat.cost.shape == (len(heat.y), len(heat.x)) == heat.collision.shape
+    assert heat.q.shape == (*heat.cost.shape, stretch.dof)
+    assert heat.samples * heat.cost.size <= 100_000
+    assert np.all(np.isfinite(heat.cost))
+    best = np.asarray(heat.best())
+    assert np.linalg.norm(best - problem.target[:2]) < 1.2
+    gx, gy = np.meshgrid(heat.x, heat.y)
+    from_target = np.hypot(gx - problem.target[0], gy - problem.target[1])
+    from_dock = np.hypot(gx - result.base[0], gy - result.base[1])
+    assert heat.cost[from_dock < 0.3].min() < np.median(heat.cost[from_target > 1.3])
+    # the best sample's base sits in its cell
+    np.testing.assert_allclose(heat.q[..., 0], gx, atol=1e-5)
+    np.testing.assert_allclose(heat.q[..., 1], gy, atol=1e-5)
+
+
+def test_export_glb_reloads(stretch, kitchen, docked, tmp_path):
+    ps, scene = kitchen
+    _, result = docked
+    for source, name in ((ps, "scene"), (scene, "scene_points")):
+        path = tmp_path / f"{name}.glb"
+        viz.export_glb(stretch, source, result.q, path, target=result.target)
+        loaded = trimesh.load(path)
+        assert name in loaded.geometry and "target" in loaded.geometry
+        robot_geoms = [g for g in loaded.geometry if g.startswith("robot_")]
+        assert len(robot_geoms) == len(stretch.collision_geoms)
+        base = loaded.geometry["robot_base"].bounds.mean(axis=0)
+        assert np.linalg.norm(base[:2] - result.base[:2]) < 0.1
+        tip = loaded.geometry["target"].bounds.mean(axis=0)
+        np.testing.assert_allclose(tip, result.target, atol=1e-3)
