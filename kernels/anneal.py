@@ -60,13 +60,13 @@ def visit_scale_log(temp: jax.Array, visit: float) -> jax.Array:
 
 
 def visit_sample(
-    key: jax.Array, shape: tuple[int, ...], temp: jax.Array, visit: float
+    key: jax.Array, shape: tuple[int, ...], temp: jax.Array, visit: float, dtype=jnp.float32
 ) -> jax.Array:
     """Tsallis visits of the given shape at temperature ``temp`` (box units; may be inf).
 
     v = x sigma_x / |y|^{(q_v-1)/(3-q_v)} with x, y independent standard normals.
     """
-    x, y = jax.random.normal(key, (2, *shape))
+    x, y = jax.random.normal(key, (2, *shape), dtype=dtype)
     sigma = jnp.exp(visit_scale_log(temp, visit))
     den = jnp.exp((visit - 1.0) * jnp.log(jnp.abs(y)) / (3.0 - visit))
     return x * sigma / den
@@ -94,7 +94,7 @@ def propose(
     """
     c, d = u.shape
     k_visit, k_unif = jax.random.split(key)
-    v = visit_sample(k_visit, (c, num, d), temp, visit)
+    v = visit_sample(k_visit, (c, num, d), temp, visit, dtype=u.dtype)
     unif = jax.random.uniform(k_unif, (c, num * d + 1), dtype=u.dtype)
     fresh = unif[:, :-1].reshape(c, num, d)
     moved = jnp.where(jnp.abs(v) <= TAIL_LIMIT, fold(u[:, None, :] + v), fresh)

@@ -5,7 +5,7 @@ the arm keypoint touches the target keypoint, the robot clears the scene, keeps 
 moves smoothly from where it starts.
 """
 
-from motojax import _cache, costs, keypoints, scenes
+from motojax import _cache, costs, keypoints, scenes  # noqa: F401 (_cache: on import)
 from motojax.problem import DockingProblem, DockingResult, SolverConfig
 from motojax.robot import Robot, load_robot
 from motojax.scene import Scene

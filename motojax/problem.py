@@ -128,6 +128,7 @@ class SolverConfig:
     local_chains: int = 8
     local_method: str = "adam"
     local_lr: float = 0.01
+    polish_steps: int = 200
     initial_temp: float = 50.0
     waypoint_proposals: int = 256
     alternatives: int = 3
@@ -150,6 +151,10 @@ class SolverConfig:
                 _positive(name, getattr(self, name), allow_zero=True)
         if self.r_min is not None and self.r_max is not None and self.r_min > self.r_max:
             raise ValueError(f"r_min must be <= r_max, got r_min={self.r_min}, r_max={self.r_max}")
+        if not isinstance(self.weights, Mapping):
+            raise ValueError(
+                f"weights must be a mapping of term name to weight, got {self.weights!r}"
+            )
         weights = dict(DEFAULT_WEIGHTS)
         for key, value in dict(self.weights).items():
             if key not in DEFAULT_WEIGHTS:
@@ -166,6 +171,7 @@ class SolverConfig:
         for name in ("local_every", "trajectory_steps", "waypoint_proposals"):
             _count(name, getattr(self, name))
         _count("local_steps", self.local_steps, minimum=0)
+        _count("polish_steps", self.polish_steps, minimum=0)
         _count("alternatives", self.alternatives, minimum=0)
         _positive("min_separation", self.min_separation, allow_zero=True)
         if self.local_chains > self.num_chains:

@@ -394,10 +394,14 @@ def _check_grid_size(
     if n <= max_voxels:
         return
     fit = _fitting_voxel(region, voxel, truncation, max_voxels)
+    advice = (
+        f"use voxel_size>={fit:g}, or crop=(center, radius) / Scene.crop to a smaller area"
+        if fit is not None
+        else f"no voxel size fits (the smallest grid has {bucket(1) ** 3:,} voxels): raise max_voxels"
+    )
     raise ValueError(
         f"voxel_size={voxel:g}: grid {shape[0]}x{shape[1]}x{shape[2]} = {n:,} voxels exceeds "
-        f"max_voxels={max_voxels:,} and would need {_format_bytes(4 * n)} of float32; use "
-        f"voxel_size>={fit:g}, or crop=(center, radius) / Scene.crop to a smaller area"
+        f"max_voxels={max_voxels:,} and would need {_format_bytes(4 * n)} of float32; {advice}"
     )
 
 
@@ -407,8 +411,11 @@ def _pad(voxel: float, truncation: float | None) -> float:
 
 def _fitting_voxel(
     region: np.ndarray, voxel: float, truncation: float | None, max_voxels: int
-) -> float:
-    """A voxel size (a whole number of mm, within 5 % of the smallest) whose grid fits."""
+) -> float | None:
+    """A voxel size (a whole number of mm, within 5 % of the smallest) whose grid fits, or
+    None when none can (the smallest bucketed grid, 16^3 voxels, is above ``max_voxels``)."""
+    if max_voxels < bucket(1) ** 3:
+        return None
     v = math.ceil(voxel * 1000.0) / 1000.0
     while math.prod(_grid(region, v, _pad(v, truncation))[1]) > max_voxels:
         v = math.ceil(v * 1.05 * 1000.0) / 1000.0

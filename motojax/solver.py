@@ -22,6 +22,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from motojax import anneal
+from motojax.kernels import anneal as anneal_kernels
 from motojax.kernels import costs
 from motojax.kernels import field as field_lib
 from motojax.kernels import region as region_lib
@@ -85,6 +86,7 @@ class _Static:
     trajectory_steps: int
     waypoint_proposals: int
     alternatives: int
+    polish_steps: int
     footprint: tuple[tuple[float, float], ...]
     extra_terms: tuple[tuple[str, Any], ...] = ()
 
@@ -107,6 +109,7 @@ def _static(robot: Robot, config: SolverConfig, extra_terms) -> _Static:
         trajectory_steps=config.trajectory_steps,
         waypoint_proposals=config.waypoint_proposals,
         alternatives=min(16, config.num_chains) if config.alternatives else 0,
+        polish_steps=config.polish_steps,
         footprint=tuple(map(tuple, _footprint(robot).tolist())),
         extra_terms=tuple(sorted((extra_terms or {}).items())),
     )
@@ -144,7 +147,8 @@ def _dock_one(robot: Robot, static: _Static, key, fld, p: _Problem) -> _Answer:
 
     x0 = jnp.clip(p.start, p.lower, p.upper)
     res = anneal.run_fn(k_anneal, fn, p.lower, p.upper, static.anneal, x0=x0)
-    q = res.x.at[2].set(costs.wrap_angle(res.x[2]))
+    q, polish_evals = _polish(fn, res, p, static)
+    q = q.at[2].set(costs.wrap_angle(q[2]))
     traj, wp_clear, reached, traj_evals = _trajectory(robot, static, k_traj, fld, p, q)
     chains = None
     if static.alternatives:  # the best other chains, judged like the answer
@@ -156,9 +160,34 @@ def _dock_one(robot: Robot, static: _Static, key, fld, p: _Problem) -> _Answer:
         waypoint_clearance=wp_clear,
         reached=reached,
         steps=res.steps,
-        evaluations=res.evaluations + traj_evals,
+        evaluations=res.evaluations + traj_evals + polish_evals,
         chains=chains,
     )
+
+
+def _polish(fn, res, p: _Problem, static: _Static):
+    """A long, decaying projected-Adam descent from the best annealing chains: the annealer
+    finds the basin, this settles in it (the cost valleys are long and flat, and seeds must
+    agree). Returns the best point, annealer's best included, and the evaluations spent."""
+    k = min(4, static.anneal.num_chains)
+    if static.polish_steps == 0:
+        return res.x, jnp.int32(0)
+    _, idx = jax.lax.top_k(-res.chains_f, k)
+    starts = jnp.concatenate([res.x[None], res.chains_x[idx[: k - 1]]], axis=0)
+    u0 = (starts - p.lower) / (p.upper - p.lower)
+    refine = partial(
+        anneal_kernels.refine_adam,
+        fn,
+        lower=p.lower,
+        upper=p.upper,
+        steps=static.polish_steps,
+        lr=static.anneal.local_lr,
+    )
+    u, f, evals = jax.vmap(refine)(u0)
+    i = jnp.argmin(f)
+    better = f[i] < res.f
+    q = jnp.where(better, p.lower + (p.upper - p.lower) * u[i], res.x)
+    return q, jnp.sum(evals).astype(jnp.int32)
 
 
 def _verify(robot: Robot, static: _Static, fld, p: _Problem, q) -> _Answer:
@@ -326,11 +355,14 @@ def check_start(robot: Robot, start: Any) -> np.ndarray:
     if start is None:
         return robot.home()
     s = np.asarray(start, dtype=np.float64)
-    if s.shape != (robot.dof,) or not np.all(np.isfinite(s)):
+    if s.shape != (robot.dof,):
         raise ValueError(
             f"start must be {robot.dof} finite numbers {list(robot.joint_names)}, "
             f"got shape {s.shape}"
         )
+    if not np.all(np.isfinite(s)):
+        j = int(np.flatnonzero(~np.isfinite(s))[0])
+        raise ValueError(f"start must be finite: {robot.joint_names[j]!r} = {s[j]}")
     arm = slice(3, None)
     bad = (s[arm] < robot.lower[arm] - 1e-6) | (s[arm] > robot.upper[arm] + 1e-6)
     if bad.any():
@@ -359,12 +391,6 @@ def _offsets(robot: Robot, arm_offset) -> np.ndarray:
 
 
 _FOOTPRINTS: weakref.WeakKeyDictionary = weakref.WeakKeyDictionary()
-_ANYWHERE = region_lib.RegionField(
-    values=np.zeros((2, 2), np.float32),
-    origin=np.zeros(2, np.float32),
-    cell_size=np.float32(1.0),
-    far=np.float32(0.0),
-)
 
 
 def _footprint(robot: Robot) -> np.ndarray:
@@ -386,18 +412,21 @@ def resolve_region(scene: Scene, region: Any, min_floor_area: float = 1.0):
     return None
 
 
-def _region_field(region: BaseRegion | None) -> region_lib.RegionField:
-    """The region's field padded to a bucketed grid shape (far beyond its edge)."""
+def _region_field(region: BaseRegion | None, scene: Scene) -> region_lib.RegionField:
+    """The region resampled onto a grid that depends only on the scene's grid (5 cm cells or
+    the region's own if finer, shape bucketed): problems on scenes of one grid shape share one
+    compiled program whatever their region. No region reads 0 (allowed) everywhere."""
+    cell = 0.05 if region is None else min(0.05, region.cell_size)
+    lo, hi = scene.grid_bounds[0][:2], scene.grid_bounds[1][:2]
+    shape = tuple(bucket(int(np.ceil((hi[i] - lo[i]) / cell)) + 1) for i in range(2))
+    origin = lo.astype(np.float32)
     if region is None:
-        return _ANYWHERE
-    f = region.field
-    nx, ny = f.values.shape
-    values = np.pad(
-        np.asarray(f.values),
-        ((0, bucket(nx) - nx), (0, bucket(ny) - ny)),
-        constant_values=float(f.far),
-    )
-    return f._replace(values=values)
+        values, far = np.zeros(shape, np.float32), 0.0
+    else:
+        idx = np.stack(np.meshgrid(np.arange(shape[0]), np.arange(shape[1]), indexing="ij"), -1)
+        values = np.asarray(region_lib.sample(region.field, origin + cell * idx), np.float32)
+        far = region.far
+    return region_lib.RegionField(values, origin, np.float32(cell), np.float32(far))
 
 
 def _problem(robot, config, target, start, arm, arm_offset, pin_base=None, region=None) -> _Problem:
@@ -415,7 +444,7 @@ def _problem(robot, config, target, start, arm, arm_offset, pin_base=None, regio
         reach_tol=np.float32(config.reach_tol),
         step=step,
         point_radii=(config.query_inflation * robot.query_radii).astype(np.float32),
-        region=_region_field(region),
+        region=_region_field(region, scene),
     )
 
 
@@ -464,6 +493,8 @@ def _run(robot, fld, config, problems: list[_Problem], seed: int, extra_terms):
     Problem i draws its randomness from ``seed + i``. ``fld``: a shared field, or a list of
     fields of one shape, one per problem (many worlds).
     """
+    if isinstance(seed, bool) or not isinstance(seed, int | np.integer) or not 0 <= seed < 2**31:
+        raise ValueError(f"seed must be an int in [0, 2**31), got {seed!r}")
     static = _static(robot, config, extra_terms)
     n = len(problems)
     devices = jax.local_devices()
@@ -739,7 +770,7 @@ def solve_batch(
     check_region(base_region)
     worlds = list(scene) if not isinstance(scene, Scene) else [scene] * len(targets)
     problems = [
-        _problem(robot, config, t, s, a, arm_offset, region=resolve_region(w, base_region))
+        _problem(robot, config, t, s, a, arm_offset, region=resolve_region(w, base_region), scene=w)
         for t, s, w in zip(targets, starts, worlds, strict=False)
         for a in arms
     ]
@@ -793,7 +824,9 @@ def _solve_pinned(robot, scene, target, start, config, seed, arm, region) -> Doc
     arms = _arms(robot, arm)
     region = resolve_region(scene, region)
     problems = [
-        _problem(robot, config, target, start, a, None, pin_base=start[:3], region=region)
+        _problem(
+            robot, config, target, start, a, None, pin_base=start[:3], region=region, scene=scene
+        )
         for a in arms
     ]
     out, seconds, compile_seconds = _run(robot, scene.field, config, problems, seed, None)
@@ -806,8 +839,10 @@ def _solve_pinned(robot, scene, target, start, config, seed, arm, region) -> Doc
 def _single_problem(robot, scene, config, problem: DockingProblem) -> tuple[_Problem, int]:
     start = check_start(robot, problem.start)
     arm = _arms(robot, problem.arm)[0]
-    region = resolve_region(scene, problem.base_region) if scene is not None else None
-    p = _problem(robot, config, problem.target, start, arm, problem.arm_offset, region=region)
+    region = resolve_region(scene, problem.base_region)
+    p = _problem(
+        robot, config, problem.target, start, arm, problem.arm_offset, region=region, scene=scene
+    )
     return p, arm
 
 
@@ -816,8 +851,9 @@ def search_box(
 ) -> tuple[np.ndarray, np.ndarray]:
     """(dof,) lower and upper bounds of the docking search: base within ``search_radius`` of
     the target, yaw on the circle, arm joints within their limits."""
-    p, _ = _single_problem(robot, None, config or SolverConfig(), problem)
-    return np.asarray(p.lower), np.asarray(p.upper)
+    config = config or SolverConfig()
+    lower, upper = _search_box(robot, problem.target, config.search_radius, None)
+    return lower, upper
 
 
 def verify(

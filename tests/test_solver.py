@@ -134,7 +134,8 @@ def test_seeds_agree_on_a_well_posed_problem(stretch, family_scenes):
     ps, scene = family_scenes["fridge"]
     target = ps.targets[1]
     start = solver.free_start(stretch, scene, target, seed=1)
-    config = mj.SolverConfig(weights={"smoothness": 0.5})  # a unique optimum near the start
+    # staying near the start dominates: one optimum, which every seed must find
+    config = mj.SolverConfig(weights={"smoothness": 2.0})
     bases = [
         mj.solve(stretch, scene, mj.DockingProblem(target, start), config, seed=s).base
         for s in range(4)
