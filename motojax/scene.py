@@ -397,7 +397,8 @@ def _check_grid_size(
     advice = (
         f"use voxel_size>={fit:g}, or crop=(center, radius) / Scene.crop to a smaller area"
         if fit is not None
-        else f"no voxel size fits (the smallest grid has {bucket(1) ** 3:,} voxels): raise max_voxels"
+        else f"no voxel size fits (the smallest grid has {bucket(1) ** 3:,} voxels); "
+        "raise max_voxels"
     )
     raise ValueError(
         f"voxel_size={voxel:g}: grid {shape[0]}x{shape[1]}x{shape[2]} = {n:,} voxels exceeds "

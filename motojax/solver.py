@@ -429,7 +429,9 @@ def _region_field(region: BaseRegion | None, scene: Scene) -> region_lib.RegionF
     return region_lib.RegionField(values, origin, np.float32(cell), np.float32(far))
 
 
-def _problem(robot, config, target, start, arm, arm_offset, pin_base=None, region=None) -> _Problem:
+def _problem(
+    robot, config, target, start, arm, arm_offset, pin_base=None, region=None, scene=None
+) -> _Problem:
     lower, upper = _search_box(robot, target, config.search_radius, pin_base)
     step = np.full(robot.dof, config.max_joint_step, np.float32)
     step[:3] = config.max_base_step
