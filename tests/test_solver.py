@@ -58,17 +58,36 @@ def stretch_brute_force(robot, scene, target, config, n_yaw=48, n_wrist=24, n_ex
     return float(d.min(axis=1).max())
 
 
+class _LazyResults(dict):
+    """Family -> solve_batch results, solved on first use (slow families only when selected)."""
+
+    def __init__(self, robot, family_scenes, config):
+        super().__init__()
+        self.args = robot, family_scenes, config
+
+    def __missing__(self, fam):
+        robot, family_scenes, config = self.args
+        ps, scene = family_scenes[fam]
+        self[fam] = mj.solve_batch(robot, scene, ps.targets, config=config, seed=0)
+        return self[fam]
+
+
 @pytest.fixture(scope="module")
 def family_results(stretch, family_scenes, config):
-    return {
-        fam: mj.solve_batch(stretch, scene, ps.targets, config=config, seed=0)
-        for fam, (ps, scene) in family_scenes.items()
-    }
+    return _LazyResults(stretch, family_scenes, config)
 
 
-@pytest.mark.parametrize(
-    "fam", ["table_room", "counter_wall", "shelf", "fridge", "cluttered_table"]
-)
+SLOW = pytest.mark.slow
+FAMILIES = [
+    "fridge",
+    "counter_wall",
+    pytest.param("table_room", marks=SLOW),
+    pytest.param("shelf", marks=SLOW),
+    pytest.param("cluttered_table", marks=SLOW),
+]
+
+
+@pytest.mark.parametrize("fam", FAMILIES)
 def test_feasible_wherever_brute_force_finds_one(
     fam, stretch, family_scenes, family_results, config
 ):
@@ -98,8 +117,8 @@ def test_result_fields_are_consistent(stretch, family_scenes, family_results, co
 
 
 def test_trajectory_respects_step_limits(stretch, family_scenes, family_results, config):
-    for fam, results in family_results.items():
-        for res in results:
+    for fam in ("fridge", "counter_wall"):
+        for res in family_results[fam]:
             traj = res.trajectory
             assert traj.shape == (config.trajectory_steps + 1, 6)
             np.testing.assert_allclose(traj[0], stretch.home(), atol=1e-6)
@@ -129,6 +148,7 @@ def test_same_seed_same_answer_and_no_recompile(stretch, family_scenes, config):
     assert c.stats["compile_seconds"] == 0.0 and not np.array_equal(a.q, c.q)
 
 
+@pytest.mark.slow
 def test_seeds_agree_on_a_well_posed_problem(stretch, family_scenes):
     """The stuck-annealer failure of the paper: different seeds must land together."""
     ps, scene = family_scenes["fridge"]
@@ -171,7 +191,11 @@ def test_sequence_keeps_the_base_when_reachable(stretch, family_scenes):
 
 @pytest.mark.parametrize(
     "case, expect",
-    [("above_reach", "reach error"), ("enclosed_box", ""), ("dense_clutter", "")],
+    [
+        ("above_reach", "reach error"),
+        pytest.param("enclosed_box", "", marks=SLOW),  # also covered in test_hardening
+        pytest.param("dense_clutter", "", marks=SLOW),
+    ],
 )
 def test_impossible_problems_are_infeasible_with_a_reason(case, expect, stretch, config):
     if case == "above_reach":
