@@ -415,18 +415,18 @@ def resolve_region(scene: Scene, region: Any, min_floor_area: float = 1.0):
 def _region_field(region: BaseRegion | None, scene: Scene) -> region_lib.RegionField:
     """The region resampled onto a grid that depends only on the scene's grid (5 cm cells or
     the region's own if finer, shape bucketed): problems on scenes of one grid shape share one
-    compiled program whatever their region. No region reads 0 (allowed) everywhere."""
-    cell = 0.05 if region is None else min(0.05, region.cell_size)
+    compiled program whatever their region. No region: a 16 x 16 grid of zeros (allowed
+    everywhere, whatever the scene)."""
+    if region is None:  # zero everywhere, off the grid too: one small shape for all scenes
+        zeros = np.zeros((bucket(1), bucket(1)), np.float32)
+        return region_lib.RegionField(zeros, np.zeros(2, np.float32), np.float32(1), np.float32(0))
+    cell = min(0.05, region.cell_size)
     lo, hi = scene.grid_bounds[0][:2], scene.grid_bounds[1][:2]
     shape = tuple(bucket(int(np.ceil((hi[i] - lo[i]) / cell)) + 1) for i in range(2))
     origin = lo.astype(np.float32)
-    if region is None:
-        values, far = np.zeros(shape, np.float32), 0.0
-    else:
-        idx = np.stack(np.meshgrid(np.arange(shape[0]), np.arange(shape[1]), indexing="ij"), -1)
-        values = np.asarray(region_lib.sample(region.field, origin + cell * idx), np.float32)
-        far = region.far
-    return region_lib.RegionField(values, origin, np.float32(cell), np.float32(far))
+    idx = np.stack(np.meshgrid(np.arange(shape[0]), np.arange(shape[1]), indexing="ij"), -1)
+    values = np.asarray(region_lib.sample(region.field, origin + cell * idx), np.float32)
+    return region_lib.RegionField(values, origin, np.float32(cell), np.float32(region.far))
 
 
 def _problem(
