@@ -27,6 +27,8 @@ from matplotlib.path import Path
 from scipy import ndimage
 from scipy.spatial import ConvexHull
 
+from motojax._validate import finite as _finite
+from motojax._validate import positive as _positive
 from motojax.kernels import region as region_lib
 
 MAX_CELLS = 16_000_000
@@ -341,23 +343,6 @@ def _padded_box(xy: np.ndarray, pad: float) -> np.ndarray:
 
 
 # -------------------------------------------------------------------- validation
-
-
-def _finite(name: str, value: Any) -> float:
-    try:
-        v = float(value)
-    except (TypeError, ValueError):
-        raise ValueError(f"{name} must be a number, got {value!r}") from None
-    if not math.isfinite(v):
-        raise ValueError(f"{name} must be finite, got {value!r}")
-    return v
-
-
-def _positive(name: str, value: Any) -> float:
-    v = _finite(name, value)
-    if v <= 0.0:
-        raise ValueError(f"{name} must be > 0, got {value!r}")
-    return v
 
 
 def _finite_array(name: str, value: Any, shape: tuple[int, ...]) -> np.ndarray:

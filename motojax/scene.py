@@ -34,6 +34,8 @@ from scipy.ndimage import distance_transform_edt
 from scipy.spatial import cKDTree
 from tqdm import tqdm
 
+from motojax._validate import finite as _finite
+from motojax._validate import positive as _positive
 from motojax.kernels import field as field_lib
 
 logger = logging.getLogger("motojax")
@@ -253,23 +255,6 @@ class Scene:
 
 
 # -------------------------------------------------------------------- validation
-
-
-def _finite(name: str, value: Any) -> float:
-    try:
-        v = float(value)
-    except (TypeError, ValueError):
-        raise ValueError(f"{name} must be a number, got {value!r}") from None
-    if not math.isfinite(v):
-        raise ValueError(f"{name} must be finite, got {value!r}")
-    return v
-
-
-def _positive(name: str, value: Any) -> float:
-    v = _finite(name, value)
-    if v <= 0.0:
-        raise ValueError(f"{name} must be > 0, got {value!r}")
-    return v
 
 
 def _positive_int(name: str, value: Any) -> int:
