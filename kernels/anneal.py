@@ -219,7 +219,8 @@ def refine_adam(
         updates, state = opt.update(jnp.where(jnp.isfinite(g), g, 0.0), state, u)
         return (jnp.clip(optax.apply_updates(u, updates), 0.0, 1.0), state, best_u, best_f), None
 
-    init = (u0, opt.init(u0), u0, jnp.asarray(jnp.inf, u0.dtype))
+    f_dtype = jax.eval_shape(objective, u0).dtype  # float64 costs under x64, float32 points
+    init = (u0, opt.init(u0), u0, jnp.asarray(jnp.inf, f_dtype))
     (u, _, best_u, best_f), _ = jax.lax.scan(body, init, None, length=steps)
     f_last = objective(u)
     better = f_last < best_f

@@ -35,7 +35,7 @@ from motojax.problem import (
 )
 from motojax.region import BaseRegion, footprint_points
 from motojax.robot import Robot, horizontal_radius
-from motojax.scene import Scene, bucket
+from motojax.scene import Scene
 
 # ---------------------------------------------------------------------- traced and static inputs
 
@@ -412,25 +412,23 @@ def resolve_region(scene: Scene, region: Any, min_floor_area: float = 1.0):
     return None
 
 
-def _region_field(region: BaseRegion | None, scene: Scene) -> region_lib.RegionField:
-    """The region resampled onto a grid that depends only on the scene's grid (5 cm cells or
-    the region's own if finer, shape bucketed): problems on scenes of one grid shape share one
-    compiled program whatever their region. No region: a 16 x 16 grid of zeros (allowed
-    everywhere, whatever the scene)."""
-    if region is None:  # zero everywhere, off the grid too: one small shape for all scenes
-        zeros = np.zeros((bucket(1), bucket(1)), np.float32)
-        return region_lib.RegionField(zeros, np.zeros(2, np.float32), np.float32(1), np.float32(0))
-    cell = min(0.05, region.cell_size)
-    lo, hi = scene.grid_bounds[0][:2], scene.grid_bounds[1][:2]
-    shape = tuple(bucket(int(np.ceil((hi[i] - lo[i]) / cell)) + 1) for i in range(2))
-    origin = lo.astype(np.float32)
-    idx = np.stack(np.meshgrid(np.arange(shape[0]), np.arange(shape[1]), indexing="ij"), -1)
+def _region_field(region: BaseRegion | None, fld: field_lib.Field) -> region_lib.RegionField:
+    """The region resampled onto the xy cells of the distance field ``fld``: its shape follows
+    the field's, so a problem compiles to the same program whatever its region (none reads 0,
+    allowed, everywhere)."""
+    nx, ny = np.shape(fld.values)[-3:-1]
+    origin = np.asarray(fld.origin, np.float32)[:2]
+    cell = np.float32(fld.voxel_size)
+    if region is None:
+        zeros = np.zeros((nx, ny), np.float32)
+        return region_lib.RegionField(zeros, origin, cell, np.float32(0.0))
+    idx = np.stack(np.meshgrid(np.arange(nx), np.arange(ny), indexing="ij"), -1)
     values = np.asarray(region_lib.sample(region.field, origin + cell * idx), np.float32)
-    return region_lib.RegionField(values, origin, np.float32(cell), np.float32(region.far))
+    return region_lib.RegionField(values, origin, cell, np.float32(region.far))
 
 
 def _problem(
-    robot, config, target, start, arm, arm_offset, pin_base=None, region=None, scene=None
+    robot, config, target, start, arm, arm_offset, pin_base=None, region=None, fld=None
 ) -> _Problem:
     lower, upper = _search_box(robot, target, config.search_radius, pin_base)
     step = np.full(robot.dof, config.max_joint_step, np.float32)
@@ -446,7 +444,7 @@ def _problem(
         reach_tol=np.float32(config.reach_tol),
         step=step,
         point_radii=(config.query_inflation * robot.query_radii).astype(np.float32),
-        region=_region_field(region, scene),
+        region=_region_field(region, fld),
     )
 
 
@@ -770,13 +768,14 @@ def solve_batch(
     starts = [check_start(robot, s) for s in starts]
     arms = _arms(robot, arm)
     check_region(base_region)
+    fld = _fields(robot, scene, targets, config)
     worlds = list(scene) if not isinstance(scene, Scene) else [scene] * len(targets)
+    fields = fld if isinstance(fld, list) else [fld] * len(targets)
     problems = [
-        _problem(robot, config, t, s, a, arm_offset, region=resolve_region(w, base_region), scene=w)
-        for t, s, w in zip(targets, starts, worlds, strict=False)
+        _problem(robot, config, t, s, a, arm_offset, region=resolve_region(w, base_region), fld=f)
+        for t, s, w, f in zip(targets, starts, worlds, fields, strict=True)
         for a in arms
     ]
-    fld = _fields(robot, scene, targets, config)
     if isinstance(fld, list):
         fld = [f for f in fld for _ in arms]
     out, seconds, compile_seconds = _run(robot, fld, config, problems, seed, extra_terms)
@@ -827,7 +826,15 @@ def _solve_pinned(robot, scene, target, start, config, seed, arm, region) -> Doc
     region = resolve_region(scene, region)
     problems = [
         _problem(
-            robot, config, target, start, a, None, pin_base=start[:3], region=region, scene=scene
+            robot,
+            config,
+            target,
+            start,
+            a,
+            None,
+            pin_base=start[:3],
+            region=region,
+            fld=scene.field,
         )
         for a in arms
     ]
@@ -843,7 +850,14 @@ def _single_problem(robot, scene, config, problem: DockingProblem) -> tuple[_Pro
     arm = _arms(robot, problem.arm)[0]
     region = resolve_region(scene, problem.base_region)
     p = _problem(
-        robot, config, problem.target, start, arm, problem.arm_offset, region=region, scene=scene
+        robot,
+        config,
+        problem.target,
+        start,
+        arm,
+        problem.arm_offset,
+        region=region,
+        fld=scene.field,
     )
     return p, arm
 

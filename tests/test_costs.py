@@ -46,7 +46,7 @@ def numpy_terms(robot, field, q, target, start):
     inside = np.all((u >= 0) & (u <= n - 1), axis=-1)
     d = map_coordinates(np.asarray(field.values), u.reshape(-1, 3).T, order=1, mode="nearest")
     d = np.where(inside, d.reshape(u.shape[:-1]), float(field.far))
-    collision = np.maximum(0.0, EPS0 - d).sum(axis=1)
+    collision = np.maximum(0.0, EPS0 - (d - robot.query_radii)).sum(axis=1)
     dq = q - start
     dyaw = (dq[:, 2] + np.pi) % (2 * np.pi) - np.pi
     smooth = np.linalg.norm(np.c_[dq[:, :2], dyaw], axis=1)

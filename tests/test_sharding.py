@@ -6,6 +6,8 @@ import os
 import subprocess
 import sys
 
+import pytest
+
 SCRIPT = """
 import json, sys
 import jax
@@ -37,6 +39,7 @@ def _run(devices: int) -> dict:
     return json.loads(out.stdout.strip().splitlines()[-1])
 
 
+@pytest.mark.slow  # two fresh processes, each compiling (about a minute on 2 cores)
 def test_four_devices_match_one():
     one, four = _run(1), _run(4)
     assert one["devices"] == 1 and four["devices"] == 4

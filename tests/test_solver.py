@@ -174,7 +174,8 @@ def test_dual_arm_picks_the_nearer_arm(dual_piper):
     target = np.array([0.55, 0.55, 0.9])
     config = mj.SolverConfig(search_radius=0.01)  # the base cannot move: the arm choice matters
     both = mj.solve(dual_piper, scene, mj.DockingProblem(target), config)
-    right = mj.solve(dual_piper, scene, mj.DockingProblem(target, arm="right"), config)
+    # two copies of the pinned problem: the same batch size as both arms, so one program
+    right = mj.solve_batch(dual_piper, scene, [target, target], config=config, arm="right")[0]
     assert both.arm_name == "left" and right.arm_name == "right"
     assert both.reach_error < right.reach_error
 

@@ -1,0 +1,44 @@
+"""Smoke test of the benchmarks: ``python -m benchmarks.run --quick`` into a temporary
+directory writes every result file with the required keys (no timing assertions)."""
+
+from __future__ import annotations
+
+import json
+import os
+import subprocess
+import sys
+from pathlib import Path
+
+ROOT = Path(__file__).resolve().parent.parent
+BENCHMARKS = {
+    "throughput": {"evals_per_s", "fk_per_s", "field_per_s"},
+    "solver_vs_scipy": {
+        "speedup_median", "feasible_rate_motojax", "feasible_rate_scipy", "cost_ratio_median",
+    },
+    "docking_suite": {"problems", "success_motojax", "success_naive"},
+    "fk": set(),
+    "scaling": {"peak_rss_10m_gb"},
+}  # fmt: skip
+KEYS = {"benchmark", "backend", "device", "date", "commit", "config", "rows", "summary"}
+
+
+def test_quick_benchmarks_write_results(tmp_path):
+    env = {
+        **os.environ,
+        "PYTHONPATH": os.pathsep.join([str(ROOT), os.environ.get("PYTHONPATH", "")]),
+    }
+    proc = subprocess.run(
+        [sys.executable, "-m", "benchmarks.run", "--quick", "--out", str(tmp_path)],
+        cwd=ROOT, env=env, capture_output=True, text=True, timeout=900,
+    )  # fmt: skip
+    assert proc.returncode == 0, proc.stdout[-2000:] + proc.stderr[-4000:]
+    for name, summary_keys in BENCHMARKS.items():
+        files = list(tmp_path.glob(f"{name}-*.json"))
+        assert len(files) == 1, f"{name}: {sorted(p.name for p in tmp_path.iterdir())}"
+        record = json.loads(files[0].read_text())
+        assert KEYS <= set(record), f"{name}: missing {KEYS - set(record)}"
+        assert record["benchmark"] == name and record["rows"], name
+        assert record["config"]["quick"] is True
+        assert "loadavg_1_5_15" in record["config"]["machine"]
+        assert summary_keys <= set(record["summary"]), f"{name}: {set(record['summary'])}"
+        assert files[0].with_suffix(".md").exists()
