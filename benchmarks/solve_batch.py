@@ -69,15 +69,21 @@ def _matmul_tflops(n: int = 8192) -> float:
 def main(argv: Sequence[str] | None = None) -> dict:
     args = common.parse_args(__doc__, argv)
     gpu = jax.default_backend() == "gpu"
-    sizes = (1, 16, 64) if args.quick else ((1, 64, 256, 1024, 4096) if gpu else (1, 16, 64))
+    sizes = (1, 16, 64) if args.quick else ((1, 64, 256, 1024, 2048, 4096) if gpu else (1, 16, 64))
     config = common.solver_config(args.quick)
     robot = common.robot("stretch")
     scene, targets = _targets(max(sizes))
-    rows = [
-        _time_batch(robot, scene, targets[:b], config)
-        for b in common.progress(sizes, "solve_batch sizes")
-    ]
+    rows = []
+    for b in common.progress(sizes, "solve_batch sizes"):
+        try:
+            rows.append(_time_batch(robot, scene, targets[:b], config))
+        except MemoryError as err:  # the solver's own clear error: record it and stop
+            rows.append({"B": b, "error": str(err)})
+            break
+    rows, refused = [r for r in rows if "error" not in r], [r for r in rows if "error" in r]
     summary = {"largest_B": rows[-1]["B"], "seconds_largest_B": rows[-1]["seconds_median"]}
+    if refused:
+        summary["refused"] = refused[0]
     summary["problems_per_s_best"] = max(r["problems_per_s"] for r in rows)
     for r in rows:
         if r["B"] == 1024:

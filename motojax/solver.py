@@ -503,6 +503,7 @@ def _run(robot, fld, config, problems: list[_Problem], seed: int, extra_terms):
     batch = _stack(problems + problems[-1:] * (size - n))  # padded rows are discarded
     if isinstance(fld, list):
         fld = jax.tree.map(lambda *a: jnp.stack(a), *(fld + fld[-1:] * (size - n)))
+    batch, fld = _as_default_float(batch), _as_default_float(fld)
     if len(devices) > 1:
         keys, fld, batch = _shard(devices, keys, fld, batch)
     fn, compile_seconds = _compiled(robot, static, keys, fld, batch)
@@ -519,6 +520,15 @@ def _run(robot, fld, config, problems: list[_Problem], seed: int, extra_terms):
         ) from None
     out = jax.tree.map(lambda a: a[:n], out)
     return out, time.perf_counter() - t0, compile_seconds
+
+
+def _as_default_float(tree):
+    """Floating leaves in JAX's default float (float64 under ``jax_enable_x64``), so that a
+    float64 session solves in float64 throughout instead of mixing precisions."""
+    dtype = jnp.zeros(()).dtype
+    return jax.tree.map(
+        lambda a: a.astype(dtype) if jnp.issubdtype(a.dtype, jnp.floating) else a, tree
+    )
 
 
 def _check_memory(fn, size: int) -> None:
