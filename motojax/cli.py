@@ -226,6 +226,8 @@ def summary_table(robot, result, config, target_name: str | None = None) -> str:
         ("clearance", f"{result.clearance * 100:.2f} cm (eps0 {config.eps0 * 100:.1f} cm)"),
         ("closest geom", str(stats.get("closest_geom", "?"))),
         ("margin radius", f"{result.radius:.3f} m (r_min..r_max {r_min:.2f}..{r_max:.2f} m)"),
+        ("base region", _region_row(result)),
+        ("alternatives", _alternatives_row(result)),
         ("trajectory", f"{len(result.trajectory)} waypoints, {note}"),
         ("cost", f"{result.cost:.4f} ({terms})"),
         ("solve time", f"{stats['seconds']:.2f} s, {stats['evaluations']:,} evaluations"),
@@ -233,6 +235,25 @@ def summary_table(robot, result, config, target_name: str | None = None) -> str:
     ]
     width = max(len(k) for k, _ in rows)
     return "\n".join(f"{k:<{width}}  {v}" for k, v in rows)
+
+
+def _region_row(result) -> str:
+    row = result.report.get("base_region", {})
+    if not row:
+        return "not checked"
+    return "inside" if row["ok"] else f"{row['value'] * 100:.1f} cm outside"
+
+
+def _alternatives_row(result) -> str:
+    """Other feasible docking poses (x, y, yaw), for a navigation stack that cannot reach the
+    best one."""
+    if not result.alternatives:
+        return "none found"
+    poses = [
+        f"({a.base[0]:.2f}, {a.base[1]:.2f}, {math.degrees(a.base[2]):.0f} deg)"
+        for a in result.alternatives
+    ]
+    return "  ".join(poses)
 
 
 def _write_json(result, path: Path, extra: dict[str, Any]) -> None:

@@ -233,6 +233,16 @@ def plot_topdown(
     _draw_robot(ax, at_start, arm, "0.45", "start", dashed=True)
     _draw_robot(ax, docked, arm, "tab:blue" if result.feasible else "tab:red", "docking pose")
     ax.plot(*result.target[:2], "*", color="red", ms=16, mec="k", label="target", zorder=5)
+    for i, alt in enumerate(result.alternatives):  # other feasible docking poses
+        ax.plot(
+            *alt.base[:2],
+            "D",
+            color="tab:orange",
+            ms=7,
+            mec="k",
+            zorder=5,
+            label="alternatives" if i == 0 else None,
+        )
     ax.set(xlim=(lo[0], hi[0]), ylim=(lo[1], hi[1]), xlabel="x (m)", ylabel="y (m)")
     ax.set_aspect("equal")
     ax.set_title(_title(result), fontsize=10)
