@@ -19,17 +19,20 @@ from pathlib import Path
 # Quick runs share one small solver program: solver_vs_scipy compiles it, docking_suite and the
 # scaling sweeps (and, through the persistent cache, scaling's subprocess) reuse it.
 ORDER = ("solver_vs_scipy", "docking_suite", "scaling", "throughput", "fk")
+FULL_ONLY = ("solve_batch", "startup")  # each compiles its own programs: reference runs only
 
 
 def main(argv: Sequence[str] | None = None) -> int:
     parser = argparse.ArgumentParser(description=__doc__)
     parser.add_argument("--quick", action="store_true")
     parser.add_argument("--out", type=Path, default=None)
-    parser.add_argument("--only", nargs="+", choices=ORDER, default=list(ORDER))
+    parser.add_argument("--only", nargs="+", choices=ORDER + FULL_ONLY, default=None)
     args = parser.parse_args(argv)
+    names = ORDER if args.quick else ORDER + FULL_ONLY
+    args.only = args.only or list(names)
     passed = (["--quick"] if args.quick else []) + (["--out", str(args.out)] if args.out else [])
     status = []
-    for name in [n for n in ORDER if n in args.only]:
+    for name in [n for n in ORDER + FULL_ONLY if n in args.only]:
         t0 = time.perf_counter()
         try:
             importlib.import_module(f"benchmarks.{name}").main(passed)
