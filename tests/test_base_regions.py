@@ -53,9 +53,7 @@ def test_keep_out_polygon_is_respected(stretch):
     second = mj.solve(stretch, scene, mj.DockingProblem(target, base_region=region))
     assert np.linalg.norm(second.base[:2] - first.base[:2]) > 0.5
     assert bool(region.allowed(second.base[:2][None])[0])  # the centre is outside the zone
-    assert second.report["base_region"]["ok"] == (second.report["base_region"]["value"] <= 1e-3)
-    if second.feasible:
-        assert second.report["base_region"]["value"] <= 1e-3
+    assert second.report["base_region"]["ok"]  # the whole footprint clears the zone
 
 
 def test_report_and_alternatives(stretch):
