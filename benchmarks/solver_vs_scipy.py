@@ -10,8 +10,10 @@ solved once untimed as a warm-up. Both answers are judged by ``solver.verify``'s
 
 SciPy gets the paper's setting: its defaults (maxiter=1000, visit 2.62, accept -5, L-BFGS-B
 local search) with ``maxfun`` = 20,000 objective calls, whichever ends first; ``--quick`` uses
-a small maxfun. motojax's seconds include Algorithm 1's trajectory and the verification, which
-the SciPy run does not compute.
+a small maxfun (measured: at these defaults SciPy stops at maxiter with about 13,000 calls, so
+the cap rarely binds). motojax's seconds include Algorithm 1's trajectory and the verification,
+which the SciPy run does not compute. Then all problems again in one ``solve_batch`` call (many
+worlds) for the per-problem time of batched docking.
 
     python -m benchmarks.solver_vs_scipy [--quick] [--out DIR]
 """
@@ -90,6 +92,28 @@ def objective_call_us(item: dict[str, Any], quick: bool, voxel: float, calls: in
     return 1e6 * statistics.median(times)
 
 
+def batched(items: list[dict[str, Any]], quick: bool, voxel: float) -> dict[str, Any]:
+    """Every problem in one ``solve_batch`` call (many worlds: each scene cropped around its
+    target), timed after a warm-up call of the same shapes: the per-problem wall time a user
+    gets who docks many problems at once."""
+    robot = common.robot(ROBOT)
+    config = common.solver_config(quick)
+    worlds = [common.scene(it["family"], it["seed"], voxel) for it in items]
+    targets = np.stack([it["target"] for it in items])
+    mj.solve_batch(robot, worlds, targets, config=config, seed=0)  # compile
+    t0 = time.perf_counter()
+    results = mj.solve_batch(robot, worlds, targets, config=config, seed=0)
+    wall = time.perf_counter() - t0
+    return {
+        "batch_problems": len(items),
+        "batch_padded_to": results[0].stats["batch"],
+        "batch_wall_s": wall,
+        "batch_s_per_problem": wall / len(items),
+        "batch_feasible_rate": sum(r.feasible for r in results) / len(items),
+        "batch_compile_seconds": results[0].stats["compile_seconds"],
+    }
+
+
 def summarize(rows: list[dict[str, Any]], compiles: dict[str, float]) -> dict[str, Any]:
     def med(key: str) -> float | None:
         values = [r[key] for r in rows if r[key] is not None]
@@ -158,6 +182,8 @@ def main(argv: Sequence[str] | None = None) -> dict[str, Any]:
     ]  # fmt: skip
     notes = (
         "speedup = SciPy seconds / motojax seconds (compile excluded); cost on one objective. "
+        "speedup_batched_median: SciPy seconds / motojax per-problem wall time when all "
+        "problems are solved in one solve_batch call (many worlds, padded to a power of two). "
         "scipy_objective_call_us: median of 300 single-candidate calls at random points of "
         "the box; scipy_overhead_share: the rest of SciPy's time per evaluation (its own "
         "Python: visiting, acceptance, L-BFGS-B and finite differences)."
@@ -167,6 +193,10 @@ def main(argv: Sequence[str] | None = None) -> dict[str, Any]:
     per_eval = [1e6 * r["scipy_s"] / r["scipy_evals"] for r in rows]
     summary["scipy_us_per_eval_median"] = statistics.median(per_eval)
     summary["scipy_overhead_share"] = 1.0 - call_us / summary["scipy_us_per_eval_median"]
+    summary |= batched(items, args.quick, voxel)
+    summary["speedup_batched_median"] = statistics.median(
+        r["scipy_s"] / summary["batch_s_per_problem"] for r in rows
+    )
     return common.write_results(
         "solver_vs_scipy", args, config, rows, summary, columns=columns, notes=notes
     )

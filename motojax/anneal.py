@@ -388,8 +388,9 @@ def run_fn(
     """Anneal until ``max_steps`` or ``patience`` (un-jitted body of ``run``; jit or vmap it).
 
     The loop runs epochs of ``local_every`` annealing steps followed by one refinement, so
-    the refinement needs no ``cond`` and stays cheap under ``vmap``; steps after the stop are
-    masked out and not counted. The run always ends with a refinement.
+    the refinement needs no ``cond`` and stays cheap under ``vmap``; an epoch ends early at
+    the stop, so no step after it is computed (under ``vmap`` the batch runs until its last
+    member stops, the others masked). The run always ends with a refinement.
     lower, upper: (d,) box bounds. x0: optional warm start(s), see ``init``.
     """
     lower, upper = _bounds(lower, upper)
@@ -397,14 +398,19 @@ def run_fn(
     k_init, k_loop = jax.random.split(key)
     state = init(k_init, fn, lower, upper, config, args=args, x0=x0)
 
-    def masked_step(s: State, k: jax.Array) -> tuple[State, None]:
-        new = _anneal(k, s, objective, lower, upper, config)
-        return jax.tree.map(partial(jnp.where, _done(s, config)), s, new), None
-
     def epoch(carry: tuple[jax.Array, State]) -> tuple[jax.Array, State]:
         k, s = carry
         k, k_epoch = jax.random.split(k)
-        s, _ = jax.lax.scan(masked_step, s, jax.random.split(k_epoch, config.local_every))
+        keys = jax.random.split(k_epoch, config.local_every)  # one per step of the epoch
+        first = s.step
+
+        def going(s: State) -> jax.Array:
+            return (s.step < first + config.local_every) & ~_done(s, config)
+
+        def anneal_step(s: State) -> State:
+            return _anneal(keys[s.step - first], s, objective, lower, upper, config)
+
+        s = jax.lax.while_loop(going, anneal_step, s)
         return k, _refine(s, objective, lower, upper, config)
 
     _, state = jax.lax.while_loop(lambda c: ~_done(c[1], config), epoch, (k_loop, state))

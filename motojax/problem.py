@@ -105,6 +105,13 @@ class SolverConfig:
     weights: per-term weights (keypoint, collision, smoothness, margin).
     num_chains x proposals_per_chain: proposals evaluated per annealing step.
     max_steps, patience, tol: stopping rules (the solver always ends).
+    local_every, local_steps, local_chains, local_method, local_lr: the annealer's periodic
+        local search on its best chains (step sizes in box widths).
+    polish_steps, polish_lr: the final decaying descent from the best chains; its small first
+        step (1e-3 box widths: 3 mm of base on a 3 m window) is what lets it follow the narrow
+        valley of poses that touch TK (0.01 measured: no improvement in 200 steps).
+    repair_steps: a descent on the criteria themselves (dense clearance, reach, radius) that
+        replaces an infeasible answer when it finds a feasible one nearby (0 = off).
     trajectory_steps (T), max_base_step (m, rad), max_joint_step (rad or m): Algorithm 1.
     alternatives: up to this many other feasible docking poses, each at least
         min_separation (m) from the others in base position.
@@ -120,8 +127,8 @@ class SolverConfig:
     weights: Mapping[str, float] = field(default_factory=lambda: dict(DEFAULT_WEIGHTS))
     num_chains: int = 64
     proposals_per_chain: int = 64
-    max_steps: int = 40
-    patience: int = 10
+    max_steps: int = 30
+    patience: int = 6
     tol: float = 1e-4
     local_every: int = 10
     local_steps: int = 30
@@ -129,6 +136,8 @@ class SolverConfig:
     local_method: str = "adam"
     local_lr: float = 0.01
     polish_steps: int = 200
+    polish_lr: float = 0.001
+    repair_steps: int = 100
     initial_temp: float = 50.0
     waypoint_proposals: int = 256
     alternatives: int = 3
@@ -146,6 +155,7 @@ class SolverConfig:
         _positive("max_base_step", self.max_base_step)
         _positive("max_joint_step", self.max_joint_step)
         _positive("tol", self.tol, allow_zero=True)
+        _positive("polish_lr", self.polish_lr)
         for name in ("r_min", "r_max"):
             if getattr(self, name) is not None:
                 _positive(name, getattr(self, name), allow_zero=True)
@@ -172,6 +182,7 @@ class SolverConfig:
             _count(name, getattr(self, name))
         _count("local_steps", self.local_steps, minimum=0)
         _count("polish_steps", self.polish_steps, minimum=0)
+        _count("repair_steps", self.repair_steps, minimum=0)
         _count("alternatives", self.alternatives, minimum=0)
         _positive("min_separation", self.min_separation, allow_zero=True)
         if self.local_chains > self.num_chains:

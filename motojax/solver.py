@@ -10,6 +10,7 @@ traced, so a second solve of the same shapes does not recompile.
 
 from __future__ import annotations
 
+import dataclasses
 import time
 import weakref
 from collections.abc import Sequence
@@ -87,8 +88,11 @@ class _Static:
     waypoint_proposals: int
     alternatives: int
     polish_steps: int
+    polish_lr: float
+    repair_steps: int
     footprint: tuple[tuple[float, float], ...]
     extra_terms: tuple[tuple[str, Any], ...] = ()
+    coarsen: int = 1  # the annealer reads every coarsen-th voxel of the field
 
 
 def _static(robot: Robot, config: SolverConfig, extra_terms) -> _Static:
@@ -110,6 +114,8 @@ def _static(robot: Robot, config: SolverConfig, extra_terms) -> _Static:
         waypoint_proposals=config.waypoint_proposals,
         alternatives=min(16, config.num_chains) if config.alternatives else 0,
         polish_steps=config.polish_steps,
+        polish_lr=config.polish_lr,
+        repair_steps=config.repair_steps,
         footprint=tuple(map(tuple, _footprint(robot).tolist())),
         extra_terms=tuple(sorted((extra_terms or {}).items())),
     )
@@ -136,8 +142,33 @@ def _objective(static: _Static, params: costs.Params):
     return costs.moto(params, {"region": region, **dict(static.extra_terms)})
 
 
+def _coarse(fld: field_lib.Field, factor: int) -> field_lib.Field:
+    """Every ``factor``-th voxel of ``fld`` (stacked fields too): the exact distances at those
+    voxel centres on a grid ``factor`` times coarser, ``factor**3`` times smaller."""
+    if factor == 1:
+        return fld
+    values = fld.values[..., ::factor, ::factor, ::factor]
+    return fld._replace(values=values, voxel_size=fld.voxel_size * factor)
+
+
+# The annealer's field is coarsened by 2 while its voxels stay at most this size (m).
+COARSE_VOXEL = 0.05
+
+
+def coarsen_factor(voxel_size: float) -> int:
+    """How much coarser than the scene's field the annealer's field is: 2 for voxels up to
+    half of ``COARSE_VOXEL``, else 1 (a coarser grid would blur the 5 cm safety margin)."""
+    return 2 if 2.0 * voxel_size <= COARSE_VOXEL + 1e-9 else 1
+
+
 def _dock_one(robot: Robot, static: _Static, key, fld, p: _Problem) -> _Answer:
-    """Anneal one problem, build its trajectory and verify the answer."""
+    """Anneal one problem, build its trajectory and verify the answer.
+
+    The annealer searches on a coarser copy of the field (``static.coarsen``): its thousands
+    of reads per step then hit a grid small enough to stay in cache (2.3x faster per step on a
+    2 cm grid, measured on the 2-core CPU), and a global search needs no finer distances. The
+    polish, the trajectory and the verification read the full-resolution field.
+    """
     k_anneal, k_traj = jax.random.split(key)
     objective = _objective(static, p.params)
     ctx = _context(robot, fld, p)
@@ -145,10 +176,17 @@ def _dock_one(robot: Robot, static: _Static, key, fld, p: _Problem) -> _Answer:
     def fn(x):
         return objective(x, ctx)[0]
 
+    coarse_ctx = _context(robot, _coarse(fld, static.coarsen), p)
+
+    def coarse_fn(x):
+        return objective(x, coarse_ctx)[0]
+
     x0 = jnp.clip(p.start, p.lower, p.upper)
-    res = anneal.run_fn(k_anneal, fn, p.lower, p.upper, static.anneal, x0=x0)
+    res = anneal.run_fn(k_anneal, coarse_fn, p.lower, p.upper, static.anneal, x0=x0)
     q, polish_evals = _polish(fn, res, p, static)
     q = q.at[2].set(costs.wrap_angle(q[2]))
+    q, repair_evals = _repair(robot, static, fld, p, q)
+    polish_evals = polish_evals + repair_evals
     traj, wp_clear, reached, traj_evals = _trajectory(robot, static, k_traj, fld, p, q)
     chains = None
     if static.alternatives:  # the best other chains, judged like the answer
@@ -166,28 +204,72 @@ def _dock_one(robot: Robot, static: _Static, key, fld, p: _Problem) -> _Answer:
 
 
 def _polish(fn, res, p: _Problem, static: _Static):
-    """A long, decaying projected-Adam descent from the best annealing chains: the annealer
-    finds the basin, this settles in it (the cost valleys are long and flat, and seeds must
-    agree). Returns the best point, annealer's best included, and the evaluations spent."""
-    k = min(4, static.anneal.num_chains)
+    """Decaying projected-Adam descents from the best points of the annealing (its best and the
+    best other chains), each at two first step sizes: the annealer's ``local_lr``, which
+    crosses wide basins, and the small ``polish_lr``, which follows the narrow valley of poses
+    that touch TK (where the larger step measured no progress at all). Returns the best point,
+    the annealer's best included, and the evaluations spent."""
     if static.polish_steps == 0:
         return res.x, jnp.int32(0)
-    _, idx = jax.lax.top_k(-res.chains_f, k)
-    starts = jnp.concatenate([res.x[None], res.chains_x[idx[: k - 1]]], axis=0)
-    u0 = (starts - p.lower) / (p.upper - p.lower)
-    refine = partial(
-        anneal_kernels.refine_adam,
-        fn,
-        lower=p.lower,
-        upper=p.upper,
-        steps=static.polish_steps,
-        lr=static.anneal.local_lr,
-    )
-    u, f, evals = jax.vmap(refine)(u0)
+    k = min(_POLISH_STARTS, static.anneal.num_chains)
+    _, idx = jax.lax.top_k(-res.chains_f, k - 1)
+    starts = jnp.concatenate([res.x[None], res.chains_x[idx]], axis=0)
+    u0 = jnp.tile((starts - p.lower) / (p.upper - p.lower), (2, 1))
+    lr = jnp.repeat(jnp.asarray([static.anneal.local_lr, static.polish_lr], u0.dtype), k)
+
+    def refine(u, lr):
+        return anneal_kernels.refine_adam(fn, u, p.lower, p.upper, static.polish_steps, lr)
+
+    u, f, evals = jax.vmap(refine)(u0, lr)
     i = jnp.argmin(f)
-    better = f[i] < res.f
+    better = f[i] < fn(res.x)  # the annealer's own cost may come from the coarse field
     q = jnp.where(better, p.lower + (p.upper - p.lower) * u[i], res.x)
     return q, jnp.sum(evals).astype(jnp.int32)
+
+
+def _feasible(a: _Answer, p: _Problem) -> jax.Array:
+    """() whether an answer meets every criterion of the report (the host's ``_report``)."""
+    return (
+        (a.reach_error <= p.reach_tol)
+        & (a.clearance >= p.params.eps0)
+        & (a.radius >= p.params.r_min - 1e-6)
+        & (a.radius <= p.params.r_max + 1e-6)
+        & (a.region_violation <= 1e-3)
+        & (a.limit_margin >= -1e-6)
+    )
+
+
+def _repair(robot: Robot, static: _Static, fld, p: _Problem, q):
+    """The answer, or, when it misses the criteria, a nearby pose that meets them.
+
+    The objective reads 128 query points; the verdict reads the 1,024 dense check points, and
+    the two can disagree by a centimetre or two of clearance. A descent on how far ``q`` misses
+    the criteria (dense clearance below eps0 + 5 mm, reach error above half of reach_tol, the
+    margin radius outside its bounds), which may spend some of the reach tolerance on
+    clearance, replaces the answer when it turns an infeasible answer into a feasible one.
+    Returns (q, evaluations).
+    """
+    if static.repair_steps == 0:
+        return q, jnp.int32(0)
+    eps0, tol = p.params.eps0, p.reach_tol
+
+    def shortfall(x):
+        kin = robot.kinematics(x, offsets=p.offsets)
+        reach = costs.safe_norm(kin.keypoints[p.arm] - p.target)
+        r = horizontal_radius(kin.keypoints, kin.base)[p.arm]
+        clear = jnp.sum(jax.nn.relu(eps0 + 0.005 - _clearances(robot, fld, p, x))) / eps0
+        radius = jax.nn.relu(p.params.r_min - r) + jax.nn.relu(r - p.params.r_max)
+        return clear + jax.nn.relu(reach - 0.5 * tol) / tol + radius / 0.01
+
+    u0 = (q - p.lower) / (p.upper - p.lower)
+    u, _, evals = anneal_kernels.refine_adam(
+        shortfall, u0, p.lower, p.upper, static.repair_steps, static.polish_lr
+    )
+    fixed = p.lower + (p.upper - p.lower) * u
+    fixed = fixed.at[2].set(costs.wrap_angle(fixed[2]))
+    take = ~_feasible(_verify(robot, static, fld, p, q), p)
+    take &= _feasible(_verify(robot, static, fld, p, fixed), p)
+    return jnp.where(take, fixed, q), evals.astype(jnp.int32)
 
 
 def _verify(robot: Robot, static: _Static, fld, p: _Problem, q) -> _Answer:
@@ -230,6 +312,13 @@ def _clearances(robot: Robot, fld, p: _Problem, q) -> jax.Array:
     return jnp.where(away, d, fld.far)
 
 
+# Waypoint proposals per step that get the dense clearance check (the rest are ranked by the
+# query-point cost only). Checking all 256 cost as much as 12 annealing steps per solve.
+_DENSE_WAYPOINTS = 16
+# Points the final polish starts from: the annealer's best and the best other chain ends.
+_POLISH_STARTS = 4
+
+
 def _trajectory(robot: Robot, static: _Static, key, fld, p: _Problem, goal):
     """Algorithm 1: waypoints from ``p.start`` towards the docking pose ``goal``.
 
@@ -261,11 +350,14 @@ def _trajectory(robot: Robot, static: _Static, key, fld, p: _Problem, goal):
         cand = jnp.concatenate([direct[None], prev + u * p.step], axis=0)
         cand = cand.at[:, 3:].set(jnp.clip(cand[:, 3:], p.lower[3:], p.upper[3:]))
         total, _ = objective(cand, ctx)
-        progress = jnp.sum(jnp.abs(delta(cand, goal)) / p.step, axis=-1)
-        # The dense check points judge the waypoints, so they also choose among the proposals.
-        unclear = jax.nn.relu(p.params.eps0 - jnp.min(_clearances(robot, fld, p, cand), axis=-1))
-        score = total + w.keypoint * 0.1 * progress + 1e3 * unclear
-        best = cand[jnp.argmin(score)]
+        score = total + w.keypoint * 0.1 * jnp.sum(jnp.abs(delta(cand, goal)) / p.step, axis=-1)
+        # The dense check points judge the waypoints, so they also choose among the best
+        # proposals (the straight step always among them): the query-point score ranks all
+        # of them, and only the top few pay for the 8x denser clearance check.
+        _, top = jax.lax.top_k((-score).at[0].set(-jnp.inf), min(n, _DENSE_WAYPOINTS))
+        top = top.at[-1].set(0)  # index 0 ranked last (-inf): put the straight step in its place
+        clear = jnp.min(_clearances(robot, fld, p, cand[top]), axis=-1)
+        best = cand[top[jnp.argmin(score[top] + 1e3 * jax.nn.relu(p.params.eps0 - clear))]]
         arrived = jnp.all(jnp.abs(to_goal) <= p.step)
         nxt = jnp.where(arrived, prev + to_goal, best)
         return nxt, nxt
@@ -496,6 +588,8 @@ def _run(robot, fld, config, problems: list[_Problem], seed: int, extra_terms):
     if isinstance(seed, bool) or not isinstance(seed, int | np.integer) or not 0 <= seed < 2**31:
         raise ValueError(f"seed must be an int in [0, 2**31), got {seed!r}")
     static = _static(robot, config, extra_terms)
+    voxel = float(np.asarray((fld[0] if isinstance(fld, list) else fld).voxel_size))
+    static = dataclasses.replace(static, coarsen=coarsen_factor(voxel))
     n = len(problems)
     devices = jax.local_devices()
     size = -(-batch_bucket(n) // len(devices)) * len(devices)  # a multiple of the devices

@@ -151,8 +151,9 @@ def test_same_seed_same_answer_and_no_recompile(stretch, family_scenes, config):
 @pytest.mark.slow
 @pytest.mark.xfail(
     strict=True,
-    reason="known gap (issue 3): seeds spread 9 cm along a flat cost valley at the default "
-    "annealing budget (measured 2026-12-14: x from 0.26 to 0.35 m); the goal is 5 cm",
+    reason="known gap (issue 3): seeds land in different local minima of the valley of poses "
+    "that touch TK (measured 2026-12-14 after the polish fix: x from 0.268 to 0.331 m, 6.6 cm, "
+    "costs 5.088 to 5.185); the goal is 5 cm",
 )
 def test_seeds_agree_on_a_well_posed_problem(stretch, family_scenes):
     """The stuck-annealer failure of the paper: different seeds must land together."""
