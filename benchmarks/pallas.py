@@ -271,8 +271,9 @@ def _timed(s: Setup, kind: str, variant: str, cfg: pc.Config | None, fn, x, n, r
     return row
 
 
-def measure(s: Setup, n: int, repeats: int, quick: bool, t_start: float) -> dict[str, Any]:
-    """Kernel sweep, then term and objective rows, for one robot."""
+def measure(s: Setup, n: int, repeats: int, shapes: dict, t_start: float) -> dict[str, Any]:
+    """Kernel sweep over ``shapes`` (mode -> launch shapes), then term and objective rows at
+    the best shape of each mode, for one robot."""
     q = s.q(n, seed=0)
     inputs = {
         "points": jax.jit(lambda q: s.robot.kinematics(q).points)(q),
@@ -281,9 +282,8 @@ def measure(s: Setup, n: int, repeats: int, quick: bool, t_start: float) -> dict
     rows, best = [], {}
 
     def over_budget():
-        return not quick and time.perf_counter() - t_start > TIME_BUDGET_S
+        return time.perf_counter() - t_start > TIME_BUDGET_S
 
-    shapes = {m: v[:1] for m, v in SHAPES.items()} if quick or s.name != ROBOTS[0] else SHAPES
     base = {"interpret": jax.default_backend() != "gpu"}
     for variant in ("jnp", "jnp_corners"):
         x = inputs["points"]
@@ -348,9 +348,11 @@ def main(argv: Sequence[str] | None = None) -> dict[str, Any]:
     n = QUICK_BATCH if args.quick or not on_gpu else GPU_BATCH
     repeats = 3 if args.quick else 7
     rows, checks, launches = [], [], {}
+    shapes = {m: v[:1] for m, v in SHAPES.items()} if args.quick else SHAPES
     for name in common.progress(ROBOTS, "pallas"):
         s = Setup(name, args.quick)
-        got = measure(s, n, repeats, args.quick, t_start)
+        got = measure(s, n, repeats, shapes, t_start)
+        shapes = {m: [(c.block, c.chunk, c.num_warps)] for m, c in got["configs"].items()}
         rows += got["rows"]
         launches[name] = {v: cfg._asdict() for v, cfg in got["configs"].items()}
         variants = {"points": pc.Config(interpret=not on_gpu)} | got["configs"]
