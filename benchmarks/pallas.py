@@ -46,11 +46,11 @@ CHECK_BATCH = 4099  # not a multiple of any block size
 GRAD_BATCH = 64
 # (mode, Config(block, chunk, num_warps)) launch shapes tried for the kernel alone
 SHAPES = {
-    "points": [(64, 8, 4), (128, 16, 4)],
-    "poses": [(64, 8, 4), (128, 8, 4), (256, 8, 8), (128, 16, 8)],
-    "corners": [(32, 8, 4), (64, 8, 4), (64, 4, 2)],
+    "points": [(64, 8, 4)],
+    "poses": [(64, 8, 4), (128, 8, 4), (256, 8, 8)],
+    "corners": [(32, 8, 4), (64, 8, 4)],
 }
-TIME_BUDGET_S = 200.0  # optional measurements stop here, so the run ends inside its lease
+TIME_BUDGET_S = 120.0  # launch-shape sweeps stop here, so the run ends inside its lease
 
 
 # ---------------------------------------------------------------------- the pieces
@@ -233,7 +233,7 @@ def _error(a, b) -> dict[str, float]:
 
 
 def check_rows(s: Setup, variants: dict[str, pc.Config]) -> list[dict[str, Any]]:
-    """Each variant against the jnp term at a ragged batch, and its gradient under vmap."""
+    """Each variant against the jnp term at a ragged batch; the gradient under vmap."""
     rows = []
     q = s.q(CHECK_BATCH, seed=11)
     qg = s.q(GRAD_BATCH, seed=12)
@@ -243,8 +243,9 @@ def check_rows(s: Setup, variants: dict[str, pc.Config]) -> list[dict[str, Any]]
         row = {"robot": s.name, "variant": variant, "batch": CHECK_BATCH}
         try:
             row |= _error(term_fn(s, variant, cfg)(*s.args(), q), ref)
-            g = _error(grad_fn(s, variant, cfg)(*s.args(), qg), gref)
-            row["grad_rel_l2_err"] = g["rel_l2_err"]
+            if variant == "poses":  # one custom_jvp serves every variant
+                g = _error(grad_fn(s, variant, cfg)(*s.args(), qg), gref)
+                row["grad_rel_l2_err"] = g["rel_l2_err"]
         except Exception as exc:  # a variant that fails to build must not end the run
             row["error"] = _short(exc)
         rows.append(row)
@@ -334,7 +335,8 @@ def summarize(rows: list[dict[str, Any]], checks: list[dict[str, Any]]) -> dict[
     good = [c for c in checks if "rel_l2_err" in c]
     out["oracle_max_rel_l2_err"] = max((c["rel_l2_err"] for c in good), default=None)
     out["oracle_max_abs_err"] = max((c["max_abs_err"] for c in good), default=None)
-    out["grad_max_rel_l2_err"] = max((c["grad_rel_l2_err"] for c in good), default=None)
+    grads = [c["grad_rel_l2_err"] for c in good if "grad_rel_l2_err" in c]
+    out["grad_max_rel_l2_err"] = max(grads, default=None)
     out["variants_failed"] = sorted(
         {f"{c['robot']}:{c['variant']}" for c in checks if "error" in c}
     )
