@@ -1,0 +1,21 @@
+#!/usr/bin/env bash
+# The GPU reference runs, as they were made on the lent machine (one NVIDIA H100/H200, Python
+# 3.12 with JAX+CUDA, no mujoco): install the carried wheels (.whl/: mujoco, mujoco-mjx,
+# trimesh and their small dependencies), then each benchmark under its own time limit so that a
+# slow one cannot take the others' results with it. Results land in $OUT (default results/).
+#
+#   bash benchmarks/gpu_suite.sh [benchmark ...]
+set -uo pipefail
+OUT=${OUT:-benchmarks/results}
+python3 -m pip install -q --no-index --no-deps --target /tmp/site .whl/*.whl
+export PYTHONPATH=/tmp/site:$PWD PYTHONUNBUFFERED=1 NCCL_NVLS_ENABLE=0
+[ -e motojax/kernels ] || ln -sfn ../kernels motojax/kernels
+nvidia-smi --query-gpu=name,memory.total --format=csv,noheader | tee "$OUT/gpu.txt"
+names=${*:-"pallas:200 solve_batch:170 docking_suite:110 solver_vs_scipy:110"}
+for item in $names; do
+  name=${item%%:*}; limit=${item##*:}
+  start=$(date +%s)
+  timeout "$limit" python -m "benchmarks.$name" --out "$OUT" > "$OUT/$name.log" 2>&1
+  echo "$name rc=$? $(( $(date +%s) - start )) s" | tee -a "$OUT/suite.txt"
+  grep -v "distance field" "$OUT/$name.log" | tail -4
+done
