@@ -106,7 +106,7 @@ def batched(items: list[dict[str, Any]], quick: bool, voxel: float) -> dict[str,
     wall = time.perf_counter() - t0
     return {
         "batch_problems": len(items),
-        "batch_padded_to": results[0].stats["batch"],
+        "batch_padded_to": solver.batch_bucket(len(items)),
         "batch_wall_s": wall,
         "batch_s_per_problem": wall / len(items),
         "batch_feasible_rate": sum(r.feasible for r in results) / len(items),

@@ -96,3 +96,22 @@ def test_many_worlds_match_one_by_one(stretch, worlds):
     assert solver.compile_count(stretch) == count + 1  # the B=1 program, once
     with pytest.raises(ValueError, match="sequence of 3 Scenes"):
         mj.solve_batch(stretch, list(scenes_)[:2], np.array(targets), config=config)
+
+
+def test_world_field_is_a_window_of_the_scene_field(stretch, worlds):
+    """Many-worlds crops keep every voxel's value: inside the box they read as the scene's own
+    field, and where the box leaves the scene's grid they read far; one shape for every target."""
+    from motojax.kernels import field as field_lib
+
+    config = mj.SolverConfig()
+    scene, target = worlds[0]
+    edge = np.asarray(scene.grid_bounds)[1] - [0.2, 0.2, 0.0]  # box mostly outside the grid
+    crops = [solver.world_field(stretch, scene, t, config) for t in (target, edge)]
+    assert crops[0].values.shape == crops[1].values.shape
+    rng = np.random.default_rng(0)
+    for crop in crops:
+        low = np.asarray(crop.origin)
+        high = low + (np.array(crop.values.shape) - 1) * float(crop.voxel_size)
+        p = rng.uniform(low, high, (5000, 3))
+        got = np.asarray(field_lib.sample(crop, p))
+        np.testing.assert_allclose(got, np.asarray(scene.distance(p)), atol=1e-5)
