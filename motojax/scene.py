@@ -34,6 +34,7 @@ from scipy.ndimage import distance_transform_edt
 from scipy.spatial import cKDTree
 from tqdm import tqdm
 
+from motojax import _cache
 from motojax._validate import finite as _finite
 from motojax._validate import positive as _positive
 from motojax.kernels import field as field_lib
@@ -206,7 +207,13 @@ class Scene:
         origin, shape = _grid(region, voxel_size, truncation)
         if len(cloud) == 0:
             logger.warning("scene has no points left (floor removed, cropped): field reads far")
-        values = _distance_grid(cloud, origin, shape, voxel_size, truncation)
+        grid = (origin, shape, voxel_size, truncation)
+        values = _cache.cached_array(  # the KD queries take seconds for a room
+            ("distance_grid", _cache.file_digest(__file__), cloud, grid),
+            lambda: _distance_grid(cloud, *grid),
+            shape,
+            np.float32,
+        )
         f = field_lib.Field(
             values=values,
             origin=origin.astype(np.float32),

@@ -21,7 +21,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from motojax import anneal
+from motojax import _cache, anneal
 from motojax.kernels import anneal as anneal_kernels
 from motojax.kernels import costs
 from motojax.kernels import field as field_lib
@@ -471,14 +471,19 @@ _COMPILED: weakref.WeakKeyDictionary = weakref.WeakKeyDictionary()
 
 def _compiled(robot: Robot, static: _Static, *args):
     """The compiled ``_dock_many`` for these static settings and argument shapes, and the
-    seconds spent compiling it now (0.0 when it was compiled before)."""
+    seconds spent getting it now: compiling, or loading it untraced from motojax's program
+    cache (``_cache``; not counted by ``compile_count``); 0.0 when this process had it."""
     shapes = tuple((a.shape, a.dtype, getattr(a, "sharding", None)) for a in jax.tree.leaves(args))
     per_robot = _COMPILED.setdefault(robot, {})
     key = (static, jax.tree.structure(args), shapes)
     if key in per_robot:
         return per_robot[key], 0.0
     t0 = time.perf_counter()
-    per_robot[key] = _dock_many.lower(robot, static, *args).compile()
+    loaded = _cache.load_program("dock_many", robot, static, args)
+    if loaded is not None:
+        fn, how = loaded
+        return fn, 0.0 if how == "memory" else time.perf_counter() - t0
+    per_robot[key] = _cache.compile_program("dock_many", _dock_many, robot, static, args)
     return per_robot[key], time.perf_counter() - t0
 
 
