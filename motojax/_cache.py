@@ -162,14 +162,28 @@ def robot_fingerprint(robot) -> str:
     return _ROBOTS[robot]
 
 
+# modules whose code no compiled program runs (_cache.py versions its entries with _FORMAT)
+_HOST_ONLY = {
+    "__init__.py",
+    "_cache.py",
+    "baselines.py",
+    "cli.py",
+    "keypoints.py",
+    "scenes.py",
+    "viz.py",
+}
+
+
 @cache
 def source_digest() -> str:
-    """A digest of the motojax and motojax.kernels source files (their paths and bytes)."""
+    """A digest of the motojax and motojax.kernels source files (their paths and bytes) that
+    can shape a compiled program: all but ``_HOST_ONLY`` (a new module counts)."""
     import motojax.kernels
 
-    folders = [Path(__file__).resolve().parent, Path(motojax.kernels.__file__).resolve().parent]
-    files = sorted({p for f in folders for p in f.glob("*.py")})
-    return digest([(p.parent.name + "/" + p.name, p.read_bytes()) for p in files])
+    here = Path(__file__).resolve().parent
+    files = [p for p in here.glob("*.py") if p.name not in _HOST_ONLY]
+    files += Path(motojax.kernels.__file__).resolve().parent.glob("*.py")
+    return digest([(p.parent.name + "/" + p.name, p.read_bytes()) for p in sorted(set(files))])
 
 
 @cache
@@ -399,6 +413,41 @@ def cached_array(
             log.warning("could not cache the field in %s (%s)", path, err)
         _evict(folder.glob("*.npy"), lambda sizes: sum(sizes) > _MAX_FIELD_BYTES)
     return values
+
+
+# ---------------------------------------------------------------------- built robots
+
+
+def cached_robot(name: str):
+    """``load_robot(name)`` for a built-in robot, pickled in ``<root>/robots`` (building
+    samples its surface points with trimesh and puts the MJX model on device: ~0.8 s with the
+    imports; unpickling: ~0.02 s). Keyed by the robot's asset file, the sources and versions."""
+    from motojax.robot import BUILTINS, load_robot
+
+    folder = _folder("robots")
+    if folder is None or name not in BUILTINS:
+        return load_robot(name)
+    from importlib import metadata, resources
+
+    import mujoco
+
+    asset = resources.files("motojax.assets").joinpath(BUILTINS[name][0]).read_bytes()
+    versions = [mujoco.__version__, np.__version__, metadata.version("trimesh")]
+    path = folder / f"{name}-{digest(_FORMAT, asset, source_digest(), versions)[:32]}.pkl"
+    if path.exists():
+        try:
+            robot = pickle.loads(path.read_bytes())
+            os.utime(path)
+            return robot
+        except Exception as err:  # any unreadable entry: build instead
+            log.warning("ignoring cached robot %s (%s: %s)", path, type(err).__name__, err)
+    robot = load_robot(name)
+    try:
+        _write_atomic(path, pickle.dumps(robot, protocol=5))
+    except (OSError, pickle.PicklingError, TypeError) as err:
+        log.warning("could not cache the robot in %s (%s)", path, err)
+    _evict(folder.glob("*.pkl"), lambda sizes: len(sizes) > _MAX_PROGRAMS)
+    return robot
 
 
 # ---------------------------------------------------------------------- files

@@ -25,14 +25,14 @@ from pathlib import Path
 from typing import Any, NoReturn
 
 import motojax as mj
-from motojax import solver, viz
+from motojax import _cache, solver
 
 log = logging.getLogger("motojax")
 
 ROBOTS = ("stretch", "dual_piper")
 DEMO_SCENE = "kitchen"
 DEMO_TARGETS = ("fridge_handle_low", "counter_bottle2_side")  # preferred, in order
-COMPILE_NOTE = "compiling the solver (first run only, ~1 min on a CPU)"
+COMPILE_NOTE = "solving (a first run compiles the solver, ~1 min on a CPU; later ones load it)"
 _VALUE_OPTIONS = ("--target", "--start")  # options whose values may start with "-"
 
 
@@ -231,10 +231,18 @@ def summary_table(robot, result, config, target_name: str | None = None) -> str:
         ("trajectory", f"{len(result.trajectory)} waypoints, {note}"),
         ("cost", f"{result.cost:.4f} ({terms})"),
         ("solve time", f"{stats['seconds']:.2f} s, {stats['evaluations']:,} evaluations"),
-        ("compile time", f"{stats['compile_seconds']:.1f} s"),
+        ("compile time", _compile_row(robot, stats)),
     ]
     width = max(len(k) for k, _ in rows)
     return "\n".join(f"{k:<{width}}  {v}" for k, v in rows)
+
+
+def _compile_row(robot, stats: dict) -> str:
+    """How the docking program was obtained: compiled now, loaded from the cache, or reused."""
+    seconds = stats["compile_seconds"]
+    if solver.compile_count(robot):
+        return f"{seconds:.1f} s (compiled)"
+    return f"{seconds:.1f} s (loaded from the cache)" if seconds else "0 s (compiled before)"
 
 
 def _region_row(result) -> str:
@@ -269,8 +277,15 @@ def _say(text: str) -> None:
 # ---------------------------------------------------------------------- library access
 
 
+def _viz():
+    """``motojax.viz``, imported when first drawn with (matplotlib costs ~0.3 s at start)."""
+    from motojax import viz
+
+    return viz
+
+
 def _solve(robot, scene, problem, config, seed: int):
-    """mj.solve with a status line; the compile note shows while a program is new."""
+    """mj.solve with a status line; the compile note shows in a process that has no program."""
     fresh = solver.compile_count(robot) == 0
     with Status(COMPILE_NOTE if fresh else "solving"):
         return mj.solve(robot, scene, problem, config=config, seed=seed)
@@ -282,18 +297,22 @@ def _solve(robot, scene, problem, config, seed: int):
 def run_demo(args: argparse.Namespace) -> int:
     """``motojax demo``: the procedural kitchen, one target, a summary, result.json and a plot."""
     with Status(f"loading {args.robot}"):
-        robot = mj.load_robot(args.robot)
-    _, table = demo(robot, args.out, seed=args.seed, target=args.target)
-    _say(table)
+        robot = _cache.cached_robot(args.robot)
+    demo(robot, args.out, seed=args.seed, target=args.target, show=_say)
     _say(f"wrote {Path(args.out) / 'result.json'} and {Path(args.out) / 'docking.png'}")
     return 0
 
 
 def demo(
-    robot: mj.Robot, out: str | os.PathLike, seed: int = 0, target: str | None = None
+    robot: mj.Robot,
+    out: str | os.PathLike,
+    seed: int = 0,
+    target: str | None = None,
+    show=None,
 ) -> tuple[mj.DockingResult, str]:
     """Dock ``robot`` at a target of the procedural kitchen (seed 0); write ``result.json`` and
-    ``docking.png`` to the folder ``out``. Returns the result and its summary table."""
+    ``docking.png`` to the folder ``out``. Returns the result and its summary table, which
+    ``show(table)`` (if given) receives first, before the files are written."""
     with Status(f"building the procedural {DEMO_SCENE} scene"):
         ps = mj.scenes.generate(DEMO_SCENE, 0)
         scene = mj.Scene.from_points(ps.points, voxel_size=0.02)
@@ -301,12 +320,15 @@ def demo(
     config = mj.SolverConfig()
     problem = mj.DockingProblem(target=ps.targets[ps.target_names.index(name)])
     result = _solve(robot, scene, problem, config, seed)
+    table = summary_table(robot, result, config, target_name=name)
+    if show is not None:
+        show(table)
     folder = Path(out)
     folder.mkdir(parents=True, exist_ok=True)
     extra = {"robot": robot.name, "joint_names": list(robot.joint_names), "scene": DEMO_SCENE}
     _write_json(result, folder / "result.json", {**extra, "target_name": name})
-    viz.plot_topdown(robot, scene, result, path=folder / "docking.png", config=config)
-    return result, summary_table(robot, result, config, target_name=name)
+    _viz().plot_topdown(robot, scene, result, path=folder / "docking.png", config=config)
+    return result, table
 
 
 def demo_target(ps, name: str | None = None) -> str:
@@ -335,9 +357,9 @@ def run_solve(args: argparse.Namespace) -> int:
     extra = {"robot": robot.name, "joint_names": list(robot.joint_names), "scene": args.scene}
     _write_json(result, Path(args.out), extra)
     if args.plot:
-        viz.plot_topdown(robot, scene, result, path=args.plot, config=config)
+        _viz().plot_topdown(robot, scene, result, path=args.plot, config=config)
     if args.glb:
-        viz.export_glb(robot, scene, result.q, args.glb, target=result.target)
+        _viz().export_glb(robot, scene, result.q, args.glb, target=result.target)
     _say(f"wrote {', '.join(p for p in (args.out, args.plot, args.glb) if p)}")
     return 0
 
@@ -361,7 +383,7 @@ def _robot(args: argparse.Namespace):
     with Status("loading the robot"):
         if args.mjcf is not None:
             return mj.Robot.from_mjcf(args.mjcf, keypoint_sites=args.keypoint_site)
-        return mj.load_robot(args.robot or "stretch")
+        return _cache.cached_robot(args.robot or "stretch")
 
 
 def run_bench(args: argparse.Namespace) -> int:

@@ -22,17 +22,17 @@ import os
 from collections.abc import Sequence
 from functools import cached_property
 from importlib import resources
-from typing import NamedTuple
+from typing import TYPE_CHECKING, NamedTuple
 
 import jax
 import jax.numpy as jnp
 import mujoco
 import numpy as np
-import trimesh
 
 from motojax.kernels import fk
 
-with contextlib.redirect_stdout(io.StringIO()):  # mjx prints when its optional warp is absent
+if TYPE_CHECKING:  # imported where used: MJX (with trimesh) takes ~0.6 s to import
+    import trimesh
     from mujoco import mjx
 
 log = logging.getLogger("motojax")
@@ -123,8 +123,6 @@ class Robot:
             model, self.collision_geoms, num_check_points, seed + 1
         )
         self._qpos0 = np.asarray(model.key_qpos[_home_key(model)] if model.nkey else model.qpos0)
-        self.mjx_model = mjx.put_model(_kinematic_copy(model))
-        self._data0 = mjx.make_data(self.mjx_model)
         self._tree, self._tree_index = _tree(model, self._site_ids, self.collision_geoms)
         self._query_segments = _segments(model, self._tree_index, self.query_geom, self.query_local)
         self._check_segments = _segments(model, self._tree_index, self.check_geom, self.check_local)
@@ -252,8 +250,17 @@ class Robot:
     def _qpos(self, q: jax.Array) -> jax.Array:
         return jnp.asarray(self._qpos0, q.dtype).at[self._qpos_index].set(q)
 
+    @cached_property
+    def mjx_model(self) -> mjx.Model:
+        """The kinematic MJX model on device (made on first use: the solver does not need it)."""
+        return _mjx().put_model(_kinematic_copy(self.model))
+
+    @cached_property
+    def _data0(self) -> mjx.Data:
+        return _mjx().make_data(self.mjx_model)
+
     def _mjx_one(self, q: jax.Array) -> Kinematics:
-        d = mjx.kinematics(self.mjx_model, self._data0.replace(qpos=self._qpos(q)))
+        d = _mjx().kinematics(self.mjx_model, self._data0.replace(qpos=self._qpos(q)))
         return Kinematics(
             keypoints=d.site_xpos[self._site_ids],
             keypoint_rot=d.site_xmat[self._site_ids],
@@ -338,6 +345,13 @@ def load_robot(name: str, **kwargs) -> Robot:
 
 
 # ---------------------------------------------------------------------- pure helpers
+
+
+def _mjx():
+    """``mujoco.mjx``, imported on first use."""
+    with contextlib.redirect_stdout(io.StringIO()):  # mjx prints when its optional warp is absent
+        from mujoco import mjx
+    return mjx
 
 
 def _batched(fn, q: jax.Array):
@@ -537,6 +551,8 @@ def _collision_geoms(model: mujoco.MjModel) -> np.ndarray:
 
 def _geom_mesh(model: mujoco.MjModel, g: int) -> trimesh.Trimesh | None:
     """The surface of geom ``g`` as a triangle mesh in the geom frame."""
+    import trimesh
+
     t, size = int(model.geom_type[g]), model.geom_size[g]
     gt = _GeomType
     if t == gt.BOX:
@@ -567,6 +583,8 @@ def _surface_points(model, geoms: np.ndarray, n: int, seed: int):
     a clearance of eps0 + radius at every chosen point means eps0 for the whole surface (the
     distance to the scene is 1-Lipschitz).
     """
+    import trimesh
+
     meshes = [_geom_mesh(model, int(g)) for g in geoms]
     counts = _allocate(np.array([m.area for m in meshes]), n)
     geom_idx, local, radii = [], [], []

@@ -20,11 +20,13 @@ from __future__ import annotations
 
 import math
 from collections.abc import Callable
-from typing import NamedTuple
+from typing import TYPE_CHECKING, NamedTuple
 
 import numpy as np
-import trimesh
 from numpy.typing import ArrayLike
+
+if TYPE_CHECKING:  # trimesh (~0.5 s to import) is imported where scenes are built
+    import trimesh
 
 MAX_POINTS = 60_000
 _SPACING = 0.01  # furniture and objects
@@ -88,6 +90,8 @@ def _coloured(mesh: trimesh.Trimesh, colour: tuple[int, ...]) -> trimesh.Trimesh
 
 def _box(size: ArrayLike, centre: ArrayLike, colour: tuple[int, ...] = _WOOD) -> _Group:
     """An axis-aligned box of ``size`` (3,) centred at ``centre`` (3,)."""
+    import trimesh
+
     mesh = trimesh.creation.box(extents=size, transform=_pose(*centre))
     return _Group([_Part(_coloured(mesh, colour), _SPACING, None)], [])
 
@@ -96,6 +100,8 @@ def _cylinder(
     radius: float, height: float, base: ArrayLike, colour: tuple[int, ...] = _WOOD
 ) -> _Group:
     """A closed vertical cylinder standing on ``base`` (3,)."""
+    import trimesh
+
     T = _pose(base[0], base[1], base[2] + height / 2.0)
     mesh = trimesh.creation.cylinder(radius=radius, height=height, sections=_SECTIONS, transform=T)
     return _Group([_Part(_coloured(mesh, colour), _SPACING, None)], [])
@@ -158,6 +164,8 @@ def _chair() -> _Group:
 def _wall(length: float, centre_xy: ArrayLike, yaw: float, viewpoint: ArrayLike) -> _Group:
     """A thin wall box of ``length`` along its local x, standing on the floor; only its faces
     looking towards ``viewpoint`` (3,) are sampled."""
+    import trimesh
+
     T = _pose(centre_xy[0], centre_xy[1], _WALL_H / 2.0, yaw)
     mesh = _coloured(trimesh.creation.box(extents=(length, _WALL_T, _WALL_H), transform=T), _WALL)
     return _Group([_Part(mesh, _WALL_SPACING, np.asarray(viewpoint, dtype=np.float64))], [])
@@ -298,6 +306,8 @@ def _objects_on(
 
 def _finish(name: str, seed: int, group: _Group, rng: np.random.Generator) -> ProceduralScene:
     """Concatenate the parts and sample their surfaces into at most MAX_POINTS points."""
+    import trimesh
+
     mesh = trimesh.util.concatenate([p.mesh for p in group.parts])
     weight = np.concatenate([_face_weights(p) for p in group.parts])
     count = int(min(MAX_POINTS, math.ceil(weight.sum())))
