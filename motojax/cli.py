@@ -203,7 +203,7 @@ class Status:
         outcome = "done" if kind is None else "failed"
         seconds = time.perf_counter() - self.t0
         prefix = f"\r{self.message}..." if self._thread is not None else ""
-        self.stream.write(f"{prefix} {outcome} ({seconds:.1f} s)\n")
+        self.stream.write(f"{prefix} {outcome} ({seconds:.2f} s)\n")
         self.stream.flush()
 
 

@@ -9,7 +9,7 @@ import numpy as np
 import pytest
 
 import motojax as mj
-from motojax import scenes, solver
+from motojax import _cache, scenes, solver
 from motojax.scene import bucket
 
 SMALL = dict(
@@ -21,37 +21,78 @@ SMALL = dict(
     local_steps=5,
 )
 
+QUICK = dict(
+    num_chains=16,
+    proposals_per_chain=32,
+    max_steps=20,
+    local_steps=0,
+    trajectory_steps=4,
+    waypoint_proposals=32,
+)
+
 SOLVE_SCRIPT = """
-import json, sys
+import json, logging, sys
+import jax
+jax.config.update("jax_log_compiles", True)  # JAX logs each function it traces and compiles
 import motojax as mj
-from motojax import scenes
+from motojax import _cache, scenes, solver
 ps = scenes.generate("fridge", 0)
 scene = mj.Scene.from_points(ps.points, voxel_size=0.04)
-res = mj.solve(mj.load_robot("stretch"), scene, mj.DockingProblem(ps.targets[0]),
-               mj.SolverConfig(**json.loads(sys.argv[1])))
-print(json.dumps({"compile": res.stats["compile_seconds"], "q": res.q.tolist()}))
+robot = mj.load_robot("stretch")
+res = mj.solve(robot, scene, mj.DockingProblem(ps.targets[0]),
+               mj.SolverConfig(**json.loads(sys.argv[1])), seed=0)
+print(json.dumps({"compiled": solver.compile_count(robot), "loaded": _cache.loaded_count(robot),
+                  "compile": res.stats["compile_seconds"], "q": res.q.tolist()}))
 """
 
 
 def _solve_in_fresh_process(cache_dir):
     env = dict(os.environ, MOTOJAX_CACHE_DIR=str(cache_dir))
     out = subprocess.run(
-        [sys.executable, "-c", SOLVE_SCRIPT, json.dumps(SMALL)],
+        [sys.executable, "-c", SOLVE_SCRIPT, json.dumps(QUICK)],
         env=env,
         capture_output=True,
         text=True,
         timeout=900,
         check=True,
     )
-    return json.loads(out.stdout.strip().splitlines()[-1])
+    return json.loads(out.stdout.strip().splitlines()[-1]), out.stderr
 
 
-def test_second_process_loads_the_compiled_solver(tmp_path):
-    cold = _solve_in_fresh_process(tmp_path)
-    assert any(tmp_path.iterdir()), "nothing was written to the compilation cache"
-    warm = _solve_in_fresh_process(tmp_path)
+def _traced(stderr: str, name: str) -> bool:
+    return any("tracing" in line and name in line for line in stderr.splitlines())
+
+
+@pytest.fixture(scope="module")
+def two_processes(tmp_path_factory):
+    """The quick solve in a process with an empty cache, then in a second one."""
+    cache = tmp_path_factory.mktemp("cache")
+    cold, cold_log = _solve_in_fresh_process(cache)
+    warm, warm_log = _solve_in_fresh_process(cache)
+    return cache, (cold, cold_log), (warm, warm_log)
+
+
+def test_second_process_loads_the_solver_untraced(two_processes):
+    cache, (cold, cold_log), (warm, warm_log) = two_processes
+    assert (cold["compiled"], cold["loaded"]) == (1, 0) and _traced(cold_log, "_dock_many")
+    assert len(list((cache / "programs").glob("dock_many-*.bin"))) == 1
+    assert (warm["compiled"], warm["loaded"]) == (0, 1)
+    assert not _traced(warm_log, "_dock_many"), warm_log
+    assert "Compiling jit(_dock_many)" not in warm_log
     assert warm["q"] == cold["q"]
-    assert warm["compile"] < 0.5 * cold["compile"], (cold["compile"], warm["compile"])
+    assert warm["compile"] < 0.25 * cold["compile"], (cold["compile"], warm["compile"])
+
+
+def test_corrupt_program_entry_falls_back_to_compiling(two_processes):
+    cache, (cold, _), _ = two_processes
+    (entry,) = (cache / "programs").glob("dock_many-*.bin")
+    entry.write_bytes(entry.read_bytes()[: entry.stat().st_size // 3])
+    fresh, log = _solve_in_fresh_process(cache)
+    assert "ignoring cached program" in log
+    assert (fresh["compiled"], fresh["loaded"]) == (1, 0)
+    assert fresh["q"] == cold["q"]  # the same answer as the first compile, same seed
+    again, _ = _solve_in_fresh_process(cache)  # the entry was rewritten
+    assert (again["compiled"], again["loaded"]) == (0, 1) and again["q"] == cold["q"]
 
 
 def test_cache_can_be_disabled(tmp_path):
@@ -88,11 +129,12 @@ def test_many_worlds_match_one_by_one(stretch, worlds):
     config = mj.SolverConfig(**SMALL)
     scenes_, targets = zip(*worlds, strict=True)
     batch = mj.solve_batch(stretch, list(scenes_), np.array(targets), config=config, seed=5)
-    count = solver.compile_count(stretch)
+    count = solver.compile_count(stretch) + _cache.loaded_count(stretch)
     for i, (scene, target) in enumerate(worlds):
         alone = mj.solve_batch(stretch, [scene], [target], config=config, seed=5 + i)[0]
         np.testing.assert_allclose(batch[i].q, alone.q, atol=1e-4)
         assert batch[i].feasible == alone.feasible
-    assert solver.compile_count(stretch) == count + 1  # the B=1 program, once
+    programs = solver.compile_count(stretch) + _cache.loaded_count(stretch)
+    assert programs == count + 1  # the B=1 program, once (compiled, or loaded from the cache)
     with pytest.raises(ValueError, match="sequence of 3 Scenes"):
         mj.solve_batch(stretch, list(scenes_)[:2], np.array(targets), config=config)

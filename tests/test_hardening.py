@@ -21,7 +21,7 @@ import numpy as np
 import pytest
 
 import motojax as mj
-from motojax import scenes, solver
+from motojax import _cache, scenes, solver
 
 BOUNDS = np.array([[-2.6, -2.6, 0.0], [2.6, 2.6, 2.0]])  # test_solver's grid: one program
 VOXEL = 0.02
@@ -140,7 +140,7 @@ def default_program(stretch, processes, table):
     first, so they compile alongside)."""
     ps, scene = table
     res = mj.solve(stretch, scene, mj.DockingProblem(ps.targets[0]), mj.SolverConfig(), seed=0)
-    assert solver.compile_count(stretch) >= 1
+    assert solver.compile_count(stretch) + _cache.loaded_count(stretch) >= 1  # or from disk
     return res
 
 
