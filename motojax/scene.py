@@ -30,9 +30,6 @@ from typing import Any
 import jax
 import jax.numpy as jnp
 import numpy as np
-from scipy.ndimage import distance_transform_edt
-from scipy.spatial import cKDTree
-from tqdm import tqdm
 
 from motojax import _cache
 from motojax._validate import finite as _finite
@@ -424,6 +421,9 @@ def _distance_grid(
     values = np.full(shape, far, dtype=np.float32)
     if len(cloud) == 0:
         return values
+    from scipy.spatial import cKDTree  # here: a cached field needs no build (nor scipy)
+    from tqdm import tqdm
+
     near = _maybe_near(cloud, origin, shape, voxel, far)
     tree = cKDTree(cloud, leafsize=_LEAF_SIZE)
     nx, ny, nz = shape
@@ -455,6 +455,8 @@ def _maybe_near(
         ijk = np.floor((cloud[i : i + _QUERY_CHUNK] - corner) / np.float32(cell)).astype(np.int32)
         ijk = np.clip(ijk, 0, np.array(n_cells, dtype=np.int32) - 1)
         empty[ijk[:, 0], ijk[:, 1], ijk[:, 2]] = False
+    from scipy.ndimage import distance_transform_edt
+
     near_cell = distance_transform_edt(empty, sampling=cell) < far + math.sqrt(3.0) * cell
     for axis, n in enumerate(shape):
         near_cell = np.repeat(near_cell, _BLOCK, axis=axis).take(np.arange(n), axis=axis)
