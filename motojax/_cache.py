@@ -1,14 +1,15 @@
 """motojax's on-disk caches, on by default: what lets a new process start in seconds.
 
-Three folders under the cache directory (``$XDG_CACHE_HOME/motojax``, else
-``~/.cache/motojax``; ``MOTOJAX_CACHE_DIR`` moves it, ``off``/``0``/empty disables all three):
+Folders under the cache directory (``$XDG_CACHE_HOME/motojax``, else ``~/.cache/motojax``;
+``MOTOJAX_CACHE_DIR`` moves it, ``off``/``0``/empty disables all of them):
 
 - ``jax/``: JAX's persistent XLA compilation cache (a cache folder the user set in JAX is kept).
 - ``programs/``: whole compiled docking programs. JAX's own cache still traces and lowers a
   program to find its key (seconds for the solver); a program stored here is found from a key
-  of everything that fixes it (the motojax sources, library versions, devices, the robot's
-  model arrays, the static settings, the argument shapes) and loaded without tracing.
+  of everything that fixes it (the motojax sources, library versions, devices and CPU, the
+  robot's model arrays, the static settings, the argument shapes) and loaded without tracing.
 - ``fields/``: scene distance fields, keyed by the points and the grid they were built on.
+- ``robots/``: built-in robots as built by ``load_robot`` (used by the command line).
 
 An entry that cannot be read or does not match is ignored with a logged warning (the caller
 compiles or builds instead). Entries are read with pickle: like JAX's own cache, only point the

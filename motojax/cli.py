@@ -5,8 +5,9 @@
     motojax bench --quick
 
 Bad arguments end with one line ``motojax: error: <message>`` on stderr and exit status 2 (add
-``--debug`` for the traceback); they are caught before anything compiles. Every run is a fresh
-process, so its first solve compiles the docking program (about a minute on a CPU).
+``--debug`` for the traceback); they are caught before anything compiles. The first run
+compiles the docking program (about a minute on a CPU); later runs load it, the scene's
+distance field and the robot from motojax's cache (see ``motojax._cache``) in seconds.
 """
 
 from __future__ import annotations
