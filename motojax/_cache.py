@@ -18,6 +18,7 @@ cache at a folder you trust.
 
 from __future__ import annotations
 
+import contextlib
 import hashlib
 import io
 import logging
@@ -25,6 +26,7 @@ import os
 import pickle
 import platform
 import sys
+import threading
 import time
 import weakref
 import zlib
@@ -40,9 +42,10 @@ log = logging.getLogger("motojax")
 
 _OFF = {"", "0", "off", "false", "no"}
 _FORMAT = b"motojax-program-1\n"
-_MAX_PROGRAMS = 32  # newest entries kept (a kitchen-sized program is about 1 MB)
-_MAX_FIELD_BYTES = 2 << 30
-_MIN_FIELD_SECONDS = 0.2  # faster builds are not worth a file
+_MAX_PROGRAM_BYTES = 1 << 30  # newest entries kept (a kitchen-sized program is ~2 MB)
+_MAX_ROBOTS = 32
+_MAX_FIELD_BYTES = 1 << 30
+_MIN_FIELD_SECONDS = 0.5  # faster builds are not worth a file
 
 
 # ---------------------------------------------------------------------- folders
@@ -286,10 +289,10 @@ def load_program(name: str, robot, static, args) -> tuple[Any, str] | None:
     t0 = time.perf_counter()
     try:
         compiled = _read_program(path, key)
+        os.utime(path)  # most recently used
     except Exception as err:  # any unreadable entry: compile instead
         log.warning("ignoring cached program %s (%s: %s); compiling", path, type(err).__name__, err)
         return None
-    os.utime(path)  # most recently used
     log.info("loaded %s from %s in %.2f s", name, path, time.perf_counter() - t0)
     memo[key] = compiled
     return compiled, "loaded"
@@ -312,12 +315,8 @@ def compile_program(name: str, jitted, robot, static, args):
     if program_key(name, robot, static, args) is None or _folder("programs") is None:
         return jitted.lower(robot, static, *args).compile()
     hits = _XLA_HITS[0]
-    previous = jax.config.jax_persistent_cache_min_compile_time_secs
-    jax.config.update("jax_persistent_cache_min_compile_time_secs", float("inf"))
-    try:
+    with _no_xla_cache_writes():
         compiled = jitted.lower(robot, static, *args).compile()
-    finally:
-        jax.config.update("jax_persistent_cache_min_compile_time_secs", previous)
     if _XLA_HITS[0] != hits:
         _drop_xla_entries(f"jit_{jitted.__name__}")
     else:
@@ -326,6 +325,27 @@ def compile_program(name: str, jitted, robot, static, args):
 
 
 _XLA_HITS = [0]  # reads from JAX's persistent cache in this process
+_WRITES_OFF = {"depth": 0, "saved": None}  # compile_program calls in flight (any thread)
+_WRITES_LOCK = threading.Lock()
+
+
+@contextlib.contextmanager
+def _no_xla_cache_writes():
+    """JAX writes no persistent-cache entry while any thread is inside (the setting is
+    process-wide: nested and concurrent uses restore it once the last one leaves)."""
+    name = "jax_persistent_cache_min_compile_time_secs"
+    with _WRITES_LOCK:
+        if _WRITES_OFF["depth"] == 0:
+            _WRITES_OFF["saved"] = jax.config.values[name]
+            jax.config.update(name, float("inf"))
+        _WRITES_OFF["depth"] += 1
+    try:
+        yield
+    finally:
+        with _WRITES_LOCK:
+            _WRITES_OFF["depth"] -= 1
+            if _WRITES_OFF["depth"] == 0:
+                jax.config.update(name, _WRITES_OFF["saved"])
 
 
 def _count_xla_hits(event: str, **_: Any) -> None:
@@ -363,7 +383,7 @@ def save_program(name: str, robot, static, args, compiled) -> None:
     except Exception as err:  # an unserialisable program still solves; it just is not cached
         log.warning("could not cache the compiled %s (%s: %s)", name, type(err).__name__, err)
         return
-    _evict(folder.glob("*.bin"), lambda sizes: len(sizes) > _MAX_PROGRAMS)
+    _evict(folder.glob("*.bin"), lambda sizes: sum(sizes) > _MAX_PROGRAM_BYTES)
 
 
 def _read_program(path: Path, key: str):
@@ -447,7 +467,7 @@ def cached_robot(name: str):
         _write_atomic(path, pickle.dumps(robot, protocol=5))
     except (OSError, pickle.PicklingError, TypeError) as err:
         log.warning("could not cache the robot in %s (%s)", path, err)
-    _evict(folder.glob("*.pkl"), lambda sizes: len(sizes) > _MAX_PROGRAMS)
+    _evict(folder.glob("*.pkl"), lambda sizes: len(sizes) > _MAX_ROBOTS)
     return robot
 
 

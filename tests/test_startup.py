@@ -107,6 +107,18 @@ def test_a_damaged_entry_is_ignored_with_a_warning(cache_dir, caplog, damage):
     np.testing.assert_array_equal(_load(_Model(1.5), settings, args)(*args), expected)
 
 
+def test_overlapping_compiles_restore_the_xla_cache_setting():
+    name = "jax_persistent_cache_min_compile_time_secs"
+    before = jax.config.values[name]
+    first, second = _cache._no_xla_cache_writes(), _cache._no_xla_cache_writes()
+    first.__enter__()
+    second.__enter__()  # another thread's compile starts before the first ends
+    first.__exit__(None, None, None)
+    assert jax.config.values[name] == float("inf")  # the second is still compiling
+    second.__exit__(None, None, None)
+    assert jax.config.values[name] == before
+
+
 def test_an_unfingerprintable_setting_compiles_without_the_disk(cache_dir):
     settings = _Settings(2)
     unhashable = (settings, lambda q: q)  # a user function: no stable fingerprint
