@@ -30,10 +30,8 @@ from typing import Any
 import jax
 import jax.numpy as jnp
 import numpy as np
-from scipy.ndimage import distance_transform_edt
-from scipy.spatial import cKDTree
-from tqdm import tqdm
 
+from motojax import _cache
 from motojax._validate import finite as _finite
 from motojax._validate import positive as _positive
 from motojax.kernels import field as field_lib
@@ -206,7 +204,13 @@ class Scene:
         origin, shape = _grid(region, voxel_size, truncation)
         if len(cloud) == 0:
             logger.warning("scene has no points left (floor removed, cropped): field reads far")
-        values = _distance_grid(cloud, origin, shape, voxel_size, truncation)
+        grid = (origin, shape, voxel_size, truncation)
+        values = _cache.cached_array(  # the KD queries take seconds for a room
+            ("distance_grid", _cache.file_digest(__file__), cloud, grid),
+            lambda: _distance_grid(cloud, *grid),
+            shape,
+            np.float32,
+        )
         f = field_lib.Field(
             values=values,
             origin=origin.astype(np.float32),
@@ -417,6 +421,9 @@ def _distance_grid(
     values = np.full(shape, far, dtype=np.float32)
     if len(cloud) == 0:
         return values
+    from scipy.spatial import cKDTree  # here: a cached field needs no build (nor scipy)
+    from tqdm import tqdm
+
     near = _maybe_near(cloud, origin, shape, voxel, far)
     tree = cKDTree(cloud, leafsize=_LEAF_SIZE)
     nx, ny, nz = shape
@@ -448,6 +455,8 @@ def _maybe_near(
         ijk = np.floor((cloud[i : i + _QUERY_CHUNK] - corner) / np.float32(cell)).astype(np.int32)
         ijk = np.clip(ijk, 0, np.array(n_cells, dtype=np.int32) - 1)
         empty[ijk[:, 0], ijk[:, 1], ijk[:, 2]] = False
+    from scipy.ndimage import distance_transform_edt
+
     near_cell = distance_transform_edt(empty, sampling=cell) < far + math.sqrt(3.0) * cell
     for axis, n in enumerate(shape):
         near_cell = np.repeat(near_cell, _BLOCK, axis=axis).take(np.arange(n), axis=axis)
