@@ -232,18 +232,16 @@ def summary_table(robot, result, config, target_name: str | None = None) -> str:
         ("trajectory", f"{len(result.trajectory)} waypoints, {note}"),
         ("cost", f"{result.cost:.4f} ({terms})"),
         ("solve time", f"{stats['seconds']:.2f} s, {stats['evaluations']:,} evaluations"),
-        ("compile time", _compile_row(robot, stats)),
+        ("compile time", _compile_row(stats)),
     ]
     width = max(len(k) for k, _ in rows)
     return "\n".join(f"{k:<{width}}  {v}" for k, v in rows)
 
 
-def _compile_row(robot, stats: dict) -> str:
+def _compile_row(stats: dict) -> str:
     """How the docking program was obtained: compiled now, loaded from the cache, or reused."""
-    seconds = stats["compile_seconds"]
-    if solver.compile_count(robot):
-        return f"{seconds:.1f} s (compiled)"
-    return f"{seconds:.1f} s (loaded from the cache)" if seconds else "0 s (compiled before)"
+    how = {"compiled": "compiled", "loaded": "loaded from the cache", "memory": "compiled before"}
+    return f"{stats['compile_seconds']:.1f} s ({how[stats['program']]})"
 
 
 def _region_row(result) -> str:

@@ -23,9 +23,6 @@ import jax
 import jax.numpy as jnp
 import mujoco
 import numpy as np
-from matplotlib.path import Path
-from scipy import ndimage
-from scipy.spatial import ConvexHull
 
 from motojax._validate import finite as _finite
 from motojax._validate import positive as _positive
@@ -146,6 +143,8 @@ class BaseRegion:
         """Distance outside (m) from an (nx, ny) bool grid of allowed cells."""
         if not allowed.any():
             raise ValueError(f"{source}: no cell of the grid is allowed")
+        from scipy import ndimage  # imported here: a solve needs none of scipy
+
         edt = ndimage.distance_transform_edt(~allowed, sampling=cell_size)
         values = np.where(allowed, 0.0, edt - 0.5 * cell_size).astype(np.float32)
         far = float(values.max()) + cell_size
@@ -261,6 +260,8 @@ def _discs(centres: np.ndarray, radii: np.ndarray) -> np.ndarray:
 def _hull(xy: np.ndarray) -> np.ndarray:
     """(V, 2) convex hull corners, counter-clockwise, starting at the corner of largest x
     (then largest y)."""
+    from scipy.spatial import ConvexHull
+
     v = xy[ConvexHull(xy).vertices]  # counter-clockwise for 2-D input
     start = np.lexsort((-v[:, 1], -v[:, 0]))[0]
     return np.roll(v, -start, axis=0)
@@ -319,6 +320,8 @@ def _cell_centres(origin: np.ndarray, shape: tuple[int, int], cell_size: float) 
 
 def _in_any(polygons: list[np.ndarray], xy: np.ndarray) -> np.ndarray:
     """(N,) bool: is each point of ``xy`` (N, 2) inside at least one polygon?"""
+    from matplotlib.path import Path  # imported here: matplotlib is not on the solve path
+
     hit = np.zeros(len(xy), bool)
     for poly in polygons:
         hit |= Path(poly).contains_points(xy)
@@ -333,6 +336,8 @@ def _close(mask: np.ndarray, radius: int) -> np.ndarray:
     r = np.arange(-radius, radius + 1)
     disc = (r[:, None] ** 2 + r[None, :] ** 2) <= radius**2
     padded = np.pad(mask, radius + 1)
+    from scipy import ndimage  # imported here: a solve needs none of scipy
+
     closed = ndimage.binary_closing(padded, structure=disc)
     return closed[radius + 1 : -(radius + 1), radius + 1 : -(radius + 1)]
 

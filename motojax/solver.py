@@ -379,14 +379,17 @@ def _trajectory(robot: Robot, static: _Static, key, fld, p: _Problem, goal):
 
 
 @partial(jax.jit, static_argnames=("robot", "static"))
-def _dock_many(robot: Robot, static: _Static, keys, fld, problems: _Problem) -> _Answer:
-    """``_dock_one`` over a leading batch axis of keys and problems, one compiled call.
+def _dock_many(robot: Robot, static: _Static, seeds, fld, problems: _Problem) -> _Answer:
+    """``_dock_one`` over a leading batch axis of seeds (uint32) and problems, one compiled
+    call. The keys are made inside the program: made outside, they would cost a small compile
+    of their own in every new process.
 
     ``fld`` is one field shared by every problem, or (many worlds) fields stacked along a
     leading batch axis, one per problem.
     """
     batched = fld.values.ndim == 4
     one = partial(_dock_one, robot, static)
+    keys = jax.vmap(jax.random.key)(seeds)
     return jax.vmap(one, in_axes=(0, 0 if batched else None, 0))(keys, fld, problems)
 
 
@@ -569,21 +572,22 @@ _COMPILED: weakref.WeakKeyDictionary = weakref.WeakKeyDictionary()
 
 
 def _compiled(robot: Robot, static: _Static, *args):
-    """The compiled ``_dock_many`` for these static settings and argument shapes, and the
-    seconds spent getting it now: compiling, or loading it untraced from motojax's program
-    cache (``_cache``; not counted by ``compile_count``); 0.0 when this process had it."""
+    """The compiled ``_dock_many`` for these static settings and argument shapes, the seconds
+    spent getting it now and where it came from: "compiled", "loaded" (untraced, from
+    motojax's program cache in ``_cache``; not counted by ``compile_count``) or "memory"
+    (this process had it: 0.0 s)."""
     shapes = tuple((a.shape, a.dtype, getattr(a, "sharding", None)) for a in jax.tree.leaves(args))
     per_robot = _COMPILED.setdefault(robot, {})
     key = (static, jax.tree.structure(args), shapes)
     if key in per_robot:
-        return per_robot[key], 0.0
+        return per_robot[key], 0.0, "memory"
     t0 = time.perf_counter()
     loaded = _cache.load_program("dock_many", robot, static, args)
     if loaded is not None:
         fn, how = loaded
-        return fn, 0.0 if how == "memory" else time.perf_counter() - t0
+        return fn, (0.0 if how == "memory" else time.perf_counter() - t0), how
     per_robot[key] = _cache.compile_program("dock_many", _dock_many, robot, static, args)
-    return per_robot[key], time.perf_counter() - t0
+    return per_robot[key], time.perf_counter() - t0, "compiled"
 
 
 def compile_count(robot: Robot) -> int:
@@ -592,7 +596,8 @@ def compile_count(robot: Robot) -> int:
 
 
 def _run(robot, fld, config, problems: list[_Problem], seed: int, extra_terms):
-    """Solve a list of problems in one compiled call; returns host arrays and timings.
+    """Solve a list of problems in one compiled call; returns host arrays and the stats
+    (seconds, compile_seconds, program: "compiled" / "loaded" / "memory", batch).
 
     Problem i draws its randomness from ``seed + i``. ``fld``: a shared field, or a list of
     fields of one shape, one per problem (many worlds).
@@ -605,18 +610,18 @@ def _run(robot, fld, config, problems: list[_Problem], seed: int, extra_terms):
     n = len(problems)
     devices = jax.local_devices()
     size = -(-batch_bucket(n) // len(devices)) * len(devices)  # a multiple of the devices
-    keys = jax.vmap(jax.random.key)(seed + np.arange(size, dtype=np.uint32))
+    seeds = seed + np.arange(size, dtype=np.uint32)
     batch = _stack(problems + problems[-1:] * (size - n))  # padded rows are discarded
     if isinstance(fld, list):
         fld = jax.tree.map(lambda *a: jnp.stack(a), *(fld + fld[-1:] * (size - n)))
     batch, fld = _as_default_float(batch), _as_default_float(fld)
     if len(devices) > 1:
-        keys, fld, batch = _shard(devices, keys, fld, batch)
-    fn, compile_seconds = _compiled(robot, static, keys, fld, batch)
+        seeds, fld, batch = _shard(devices, seeds, fld, batch)
+    fn, compile_seconds, program = _compiled(robot, static, seeds, fld, batch)
     _check_memory(fn, size)
     t0 = time.perf_counter()
     try:
-        out = jax.device_get(fn(keys, fld, batch))
+        out = jax.device_get(fn(seeds, fld, batch))
     except jax.errors.JaxRuntimeError as err:
         if "RESOURCE_EXHAUSTED" not in str(err):
             raise
@@ -625,7 +630,8 @@ def _run(robot, fld, config, problems: list[_Problem], seed: int, extra_terms):
             f"call or use a coarser voxel_size / a cropped scene"
         ) from None
     out = jax.tree.map(lambda a: a[:n], out)
-    return out, time.perf_counter() - t0, compile_seconds
+    timing = {"seconds": time.perf_counter() - t0, "compile_seconds": compile_seconds}
+    return out, timing | {"program": program, "batch": n}
 
 
 def _as_default_float(tree):
@@ -655,13 +661,13 @@ def _check_memory(fn, size: int) -> None:
         )
 
 
-def _shard(devices, keys, fld, batch):
+def _shard(devices, seeds, fld, batch):
     """Problems spread over all local devices along a 1-D mesh; a shared field replicated."""
     mesh = jax.sharding.Mesh(np.array(devices), ("batch",))
     split = jax.sharding.NamedSharding(mesh, jax.sharding.PartitionSpec("batch"))
     whole = jax.sharding.NamedSharding(mesh, jax.sharding.PartitionSpec())
     fld = jax.device_put(fld, split if fld.values.ndim == 4 else whole)
-    return jax.device_put(keys, split), fld, jax.device_put(batch, split)
+    return jax.device_put(seeds, split), fld, jax.device_put(batch, split)
 
 
 def batch_bucket(n: int) -> int:
@@ -903,8 +909,7 @@ def solve_batch(
     ]
     if isinstance(fld, list):
         fld = [f for f in fld for _ in arms]
-    out, seconds, compile_seconds = _run(robot, fld, config, problems, seed, extra_terms)
-    stats = {"seconds": seconds, "compile_seconds": compile_seconds, "batch": len(problems)}
+    out, stats = _run(robot, fld, config, problems, seed, extra_terms)
     results = []
     for b, target in enumerate(targets):
         per_arm = [
@@ -963,8 +968,7 @@ def _solve_pinned(robot, scene, target, start, config, seed, arm, region) -> Doc
         )
         for a in arms
     ]
-    out, seconds, compile_seconds = _run(robot, scene.field, config, problems, seed, None)
-    stats = {"seconds": seconds, "compile_seconds": compile_seconds, "batch": len(problems)}
+    out, stats = _run(robot, scene.field, config, problems, seed, None)
     best = _choose([_result(robot, config, out, j, a, target, stats) for j, a in enumerate(arms)])
     best.q[:3] = start[:3]  # base is a view of q
     return best
