@@ -259,10 +259,29 @@ def _discs(centres: np.ndarray, radii: np.ndarray) -> np.ndarray:
 
 def _hull(xy: np.ndarray) -> np.ndarray:
     """(V, 2) convex hull corners, counter-clockwise, starting at the corner of largest x
-    (then largest y)."""
-    from scipy.spatial import ConvexHull
+    (then largest y); collinear points are not corners.
 
-    v = xy[ConvexHull(xy).vertices]  # counter-clockwise for 2-D input
+    Andrew's monotone chain on the sorted points (a few dozen geom points here): the solve path
+    then needs no scipy import, which costs 0.3 s of a 3 s warm start.
+    """
+    pts = np.unique(np.asarray(xy, np.float64), axis=0)  # sorted by x, then y
+    if len(pts) < 3:
+        raise ValueError(f"a base outline needs 3 points not on one line, got {len(pts)}")
+
+    def chain(points: np.ndarray) -> list[np.ndarray]:
+        out: list[np.ndarray] = []
+        for p in points:
+            while len(out) >= 2:
+                (ax, ay), (bx, by) = out[-2], out[-1]
+                if (bx - ax) * (p[1] - ay) - (by - ay) * (p[0] - ax) > 1e-12:
+                    break  # a left turn: out[-1] stays a corner
+                out.pop()
+            out.append(p)
+        return out
+
+    v = np.array(chain(pts)[:-1] + chain(pts[::-1])[:-1])
+    if len(v) < 3:
+        raise ValueError("a base outline needs 3 points not on one line, got a degenerate set")
     start = np.lexsort((-v[:, 1], -v[:, 0]))[0]
     return np.roll(v, -start, axis=0)
 

@@ -643,16 +643,20 @@ def _as_default_float(tree):
     )
 
 
-def _check_memory(fn, size: int) -> None:
-    """A clear error before the run when the compiled program cannot fit the device memory."""
-    stats = jax.local_devices()[0].memory_stats() or {}
+def _check_memory(fn, size: int, stats: dict | None = None) -> None:
+    """A clear error before the run when the compiled program cannot fit the device memory
+    (``stats``: the device's ``memory_stats()``, read when None)."""
+    if stats is None:
+        stats = jax.local_devices()[0].memory_stats() or {}
     limit = stats.get("bytes_limit")
+    if not limit:  # the host CPU reports none: nothing to check against
+        return
     try:
         mem = fn.memory_analysis()
         need = mem.temp_size_in_bytes + mem.argument_size_in_bytes + mem.output_size_in_bytes
     except (AttributeError, NotImplementedError, TypeError):
         return
-    if limit and need > limit - stats.get("bytes_in_use", 0):
+    if need > limit - stats.get("bytes_in_use", 0):
         fits = max(1, int(size * (limit - stats.get("bytes_in_use", 0)) / need))
         raise MemoryError(
             f"solve_batch of {size} problems needs {need / 2**30:.1f} GiB of device memory; "

@@ -525,3 +525,18 @@ def test_float64_solve_docks_where_float32_does(processes):
     if np.linalg.norm(f64["q"][:2] - f32["q"][:2]) > 1e-3:
         # a stochastic optimiser may land elsewhere; then the objective must still agree
         assert abs(float(f64["reference_cost"]) - float(f32["cost"])) <= 1e-4
+
+
+def test_a_batch_too_large_for_the_device_is_refused_clearly():
+    """The memory check before a run: the program's own memory analysis against the device's
+    limit, with the number of problems that would fit (GPU memory is not simulated here)."""
+    from types import SimpleNamespace
+
+    need = SimpleNamespace(
+        temp_size_in_bytes=3 << 30, argument_size_in_bytes=1 << 30, output_size_in_bytes=0
+    )
+    fn = SimpleNamespace(memory_analysis=lambda: need)
+    with pytest.raises(MemoryError, match=r"1024 problems needs 4\.0 GiB.*at most about 512"):
+        solver._check_memory(fn, 1024, {"bytes_limit": 2 << 30, "bytes_in_use": 0})
+    solver._check_memory(fn, 1024, {"bytes_limit": 8 << 30, "bytes_in_use": 0})  # fits
+    solver._check_memory(fn, 1024, {})  # no limit reported (the CPU): nothing to check

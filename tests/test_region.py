@@ -343,3 +343,25 @@ def test_footprint_and_allowed_validation(stretch, room):
         footprint_points(stretch, height=-1.0)
     with pytest.raises(ValueError, match=r"xy must have shape \(\.\.\., 2\)"):
         room.allowed([1.0, 2.0, 3.0])
+
+
+def test_hull_matches_scipy():
+    """The footprint's own convex hull against SciPy's Qhull on random and structured sets."""
+    from scipy.spatial import ConvexHull
+
+    from motojax.region import _hull
+
+    rng = np.random.default_rng(3)
+    sets = [rng.normal(size=(n, 2)) for n in (3, 5, 40, 400)]
+    sets.append(np.array([[0, 0], [1, 0], [2, 0], [2, 1], [2, 2], [0, 2], [1, 1]], float))
+    for xy in sets:
+        ours = _hull(xy)
+        ref = xy[ConvexHull(xy).vertices]
+        assert len(ours) == len(ref)
+        assert {tuple(p) for p in np.round(ours, 9)} == {tuple(p) for p in np.round(ref, 9)}
+        area = 0.5 * np.sum(
+            ours[:, 0] * np.roll(ours[:, 1], -1) - np.roll(ours[:, 0], -1) * ours[:, 1]
+        )
+        assert area > 0  # counter-clockwise
+    with pytest.raises(ValueError, match="3 points not on one line"):
+        _hull(np.array([[0.0, 0.0], [1.0, 1.0], [2.0, 2.0]]))
