@@ -169,12 +169,13 @@ def coarsen_factor(voxel_size: float) -> int:
 
 
 def _dock_one(robot: Robot, static: _Static, key, fld, p: _Problem) -> _Answer:
-    """Anneal one problem, build its trajectory and verify the answer.
+    """Anneal one problem, polish and (if needed) repair the answer, build its trajectory and
+    verify it.
 
     The annealer searches on a coarser copy of the field (``static.coarsen``): its thousands
     of reads per step then hit a grid small enough to stay in cache (2.3x faster per step on a
     2 cm grid, measured on the 2-core CPU), and a global search needs no finer distances. The
-    polish, the trajectory and the verification read the full-resolution field.
+    polish, the repair, the trajectory and the verification read the full-resolution field.
     """
     k_anneal, k_traj = jax.random.split(key)
     objective = _objective(static, p.params)
@@ -193,7 +194,6 @@ def _dock_one(robot: Robot, static: _Static, key, fld, p: _Problem) -> _Answer:
     q, polish_evals = _polish(fn, res, p, static)
     q = q.at[2].set(costs.wrap_angle(q[2]))
     q, repair_evals = _repair(robot, static, fld, p, q)
-    polish_evals = polish_evals + repair_evals
     traj, wp_clear, reached, traj_evals = _trajectory(robot, static, k_traj, fld, p, q)
     chains = None
     if static.alternatives:  # the best other chains, judged like the answer
@@ -205,7 +205,7 @@ def _dock_one(robot: Robot, static: _Static, key, fld, p: _Problem) -> _Answer:
         waypoint_clearance=wp_clear,
         reached=reached,
         steps=res.steps,
-        evaluations=res.evaluations + traj_evals + polish_evals,
+        evaluations=res.evaluations + polish_evals + repair_evals + traj_evals,
         chains=chains,
     )
 
