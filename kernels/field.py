@@ -45,7 +45,15 @@ def sample(field: Field, p_world: jnp.ndarray) -> jnp.ndarray:
     i0 = i0.astype(jnp.int32)
     base = (i0[..., 0] * ny + i0[..., 1]) * nz + i0[..., 2]
     flat = field.values.reshape(-1)
-    fx, fy, fz = frac[..., 0], frac[..., 1], frac[..., 2]
+    d = blend(flat.__getitem__, base, ny, nz, frac[..., 0], frac[..., 1], frac[..., 2])
+    return jnp.where(inside, d, field.far)
+
+
+def blend(read, base, ny: int, nz: int, fx, fy, fz):
+    """Trilinear blend of the eight voxels of a cell: ``read(flat index)`` gives the values,
+    ``base`` the flat index of the cell's low corner on an (nx, ny, nz) grid, ``fx, fy, fz``
+    the fractions in it. One scalar read per corner (see :func:`sample` for why); shared with
+    the fused Pallas kernel, whose ``read`` indexes a kernel ref."""
     d = 0.0
     for i in (0, 1):
         wx = fx if i else 1.0 - fx
@@ -53,5 +61,5 @@ def sample(field: Field, p_world: jnp.ndarray) -> jnp.ndarray:
             wxy = wx * (fy if j else 1.0 - fy)
             for k in (0, 1):
                 w = wxy * (fz if k else 1.0 - fz)
-                d = d + w * flat[base + (i * ny + j) * nz + k]
-    return jnp.where(inside, d, field.far)
+                d = d + w * read(base + (i * ny + j) * nz + k)
+    return d

@@ -311,15 +311,7 @@ def _trilinear(spec: _Spec, table_ref, p, origin, voxel, far):
     if spec.corners:
         d = _corner_record(table_ref, (ix * (ny - 1) + iy) * (nz - 1) + iz, fx, fy, fz)
     else:
-        base = (ix * ny + iy) * nz + iz
-        d = 0.0
-        for i in (0, 1):
-            wx = fx if i else 1.0 - fx
-            for j in (0, 1):
-                wxy = wx * (fy if j else 1.0 - fy)
-                for k in (0, 1):
-                    w = wxy * (fz if k else 1.0 - fz)
-                    d = d + w * table_ref[base + ((i * ny + j) * nz + k)]
+        d = field_lib.blend(table_ref.__getitem__, (ix * ny + iy) * nz + iz, ny, nz, fx, fy, fz)
     return jnp.where(inside, d, far)
 
 

@@ -193,14 +193,14 @@ def _dock_one(robot: Robot, static: _Static, key, fld, p: _Problem) -> _Answer:
     res = anneal.run_fn(k_anneal, coarse_fn, p.lower, p.upper, static.anneal, x0=x0)
     q, polish_evals = _polish(fn, res, p, static)
     q = q.at[2].set(costs.wrap_angle(q[2]))
-    q, repair_evals = _repair(robot, static, fld, p, q)
-    traj, wp_clear, reached, traj_evals = _trajectory(robot, static, k_traj, fld, p, q)
+    answer, repair_evals = _repair(robot, static, fld, p, q)
+    traj, wp_clear, reached, traj_evals = _trajectory(robot, static, k_traj, fld, p, answer.q)
     chains = None
     if static.alternatives:  # the best other chains, judged like the answer
         _, idx = jax.lax.top_k(-res.chains_f, static.alternatives)
         cq = res.chains_x[idx].at[:, 2].set(costs.wrap_angle(res.chains_x[idx, 2]))
         chains = jax.vmap(lambda qi: _verify(robot, static, fld, p, qi))(cq)
-    return _verify(robot, static, fld, p, q)._replace(
+    return answer._replace(
         trajectory=traj,
         waypoint_clearance=wp_clear,
         reached=reached,
@@ -246,18 +246,19 @@ def _feasible(a: _Answer, p: _Problem) -> jax.Array:
     )
 
 
-def _repair(robot: Robot, static: _Static, fld, p: _Problem, q):
-    """The answer, or, when it misses the criteria, a nearby pose that meets them.
+def _repair(robot: Robot, static: _Static, fld, p: _Problem, q) -> tuple[_Answer, jax.Array]:
+    """The answer at ``q``, or, when it misses the criteria, at a nearby pose that meets them.
 
     The objective reads 128 query points; the verdict reads the 1,024 dense check points, and
     the two can disagree by a centimetre or two of clearance. A descent on how far ``q`` misses
     the criteria (dense clearance below eps0 + 5 mm, reach error above half of reach_tol, the
     margin radius outside its bounds), which may spend some of the reach tolerance on
     clearance, replaces the answer when it turns an infeasible answer into a feasible one.
-    Returns (q, evaluations).
+    Returns the verified answer (``_verify``) and the evaluations spent.
     """
+    answer = _verify(robot, static, fld, p, q)
     if static.repair_steps == 0:
-        return q, jnp.int32(0)
+        return answer, jnp.int32(0)
     eps0, tol = p.params.eps0, p.reach_tol
 
     def shortfall(x):
@@ -274,9 +275,10 @@ def _repair(robot: Robot, static: _Static, fld, p: _Problem, q):
     )
     fixed = p.lower + (p.upper - p.lower) * u
     fixed = fixed.at[2].set(costs.wrap_angle(fixed[2]))
-    take = ~_feasible(_verify(robot, static, fld, p, q), p)
-    take &= _feasible(_verify(robot, static, fld, p, fixed), p)
-    return jnp.where(take, fixed, q), evals.astype(jnp.int32)
+    repaired = _verify(robot, static, fld, p, fixed)
+    take = ~_feasible(answer, p) & _feasible(repaired, p)
+    pick = jax.tree.map(partial(jnp.where, take), repaired, answer)
+    return pick, evals.astype(jnp.int32)
 
 
 def _verify(robot: Robot, static: _Static, fld, p: _Problem, q) -> _Answer:
