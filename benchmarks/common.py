@@ -148,7 +148,12 @@ def device_string() -> str:
 
 
 def git_commit() -> str:
-    """Short hash of HEAD, with ``+dirty`` when tracked files differ; ``unknown`` without git."""
+    """Short hash of HEAD, with ``+dirty`` when tracked files differ; ``unknown`` without git.
+
+    ``MOTOJAX_COMMIT`` overrides it, for copies of the tree without ``.git`` (the GPU machine).
+    """
+    if os.environ.get("MOTOJAX_COMMIT"):
+        return os.environ["MOTOJAX_COMMIT"]
     try:
         run = functools.partial(subprocess.run, cwd=ROOT, capture_output=True, text=True)
         head = run(["git", "rev-parse", "--short", "HEAD"], check=True).stdout.strip()

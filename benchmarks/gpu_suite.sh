@@ -4,11 +4,14 @@
 # trimesh and their small dependencies), then each benchmark under its own time limit so that a
 # slow one cannot take the others' results with it. Results land in $OUT (default results/).
 #
-#   bash benchmarks/gpu_suite.sh [benchmark ...]
+#   git rev-parse --short HEAD > .whl/COMMIT   # here, before the call (carry .whl)
+#   bash benchmarks/gpu_suite.sh [benchmark:seconds ...]
 set -uo pipefail
 OUT=${OUT:-benchmarks/results}
 python3 -m pip install -q --no-index --no-deps --target /tmp/site .whl/*.whl
 export PYTHONPATH=/tmp/site:$PWD PYTHONUNBUFFERED=1 NCCL_NVLS_ENABLE=0
+# the tree travels without .git: the caller writes `git rev-parse --short HEAD` to .whl/COMMIT
+[ -f .whl/COMMIT ] && export MOTOJAX_COMMIT=$(cat .whl/COMMIT)
 [ -e motojax/kernels ] || ln -sfn ../kernels motojax/kernels
 nvidia-smi --query-gpu=name,memory.total --format=csv,noheader | tee "$OUT/gpu.txt"
 names=${*:-"pallas:200 solve_batch:170 docking_suite:110 solver_vs_scipy:110"}
