@@ -8,17 +8,21 @@
 #   bash benchmarks/gpu_suite.sh [benchmark:seconds ...]
 set -uo pipefail
 OUT=${OUT:-benchmarks/results}
+# the device returns at most 8 files: results go to $RES and, after each benchmark, into one
+# tarball in $OUT, so a benchmark killed at its limit leaves the others' results behind
+RES=$(mktemp -d)
 python3 -m pip install -q --no-index --no-deps --target /tmp/site .whl/*.whl
 export PYTHONPATH=/tmp/site:$PWD PYTHONUNBUFFERED=1 NCCL_NVLS_ENABLE=0
 # the tree travels without .git: the caller writes `git rev-parse --short HEAD` to .whl/COMMIT
 [ -f .whl/COMMIT ] && export MOTOJAX_COMMIT=$(cat .whl/COMMIT)
 [ -e motojax/kernels ] || ln -sfn ../kernels motojax/kernels
-nvidia-smi --query-gpu=name,memory.total --format=csv,noheader | tee "$OUT/gpu.txt"
+nvidia-smi --query-gpu=name,memory.total --format=csv,noheader | tee "$RES/gpu.txt"
 names=${*:-"pallas:200 solve_batch:170 docking_suite:110 solver_vs_scipy:110"}
 for item in $names; do
   name=${item%%:*}; limit=${item##*:}
   start=$(date +%s)
-  timeout "$limit" python -m "benchmarks.$name" --out "$OUT" > "$OUT/$name.log" 2>&1
-  echo "$name rc=$? $(( $(date +%s) - start )) s" | tee -a "$OUT/suite.txt"
-  grep -v "distance field" "$OUT/$name.log" | tail -4
+  timeout "$limit" python -m "benchmarks.$name" --out "$RES" > "$RES/$name.log" 2>&1
+  echo "$name rc=$? $(( $(date +%s) - start )) s" | tee -a "$RES/suite.txt"
+  grep -v "distance field" "$RES/$name.log" | tail -4
+  tar czf "$OUT/gpu-results.tgz" -C "$RES" .
 done
