@@ -69,7 +69,7 @@ def _matmul_tflops(n: int = 8192) -> float:
 def main(argv: Sequence[str] | None = None) -> dict:
     args = common.parse_args(__doc__, argv)
     gpu = jax.default_backend() == "gpu"
-    sizes = (1, 16, 64) if args.quick else ((1, 256, 1024, 2048) if gpu else (1, 16, 64))
+    sizes = (1, 16, 64) if args.quick else ((1, 256, 1024, 4096) if gpu else (1, 16, 64))
     config = common.solver_config(args.quick)
     robot = common.robot("stretch")
     scene, targets = _targets(max(sizes))

@@ -115,6 +115,10 @@ class SolverConfig:
     trajectory_steps (T), max_base_step (m, rad), max_joint_step (rad or m): Algorithm 1.
     alternatives: up to this many other feasible docking poses, each at least
         min_separation (m) from the others in base position.
+    problems_per_pass: ``solve_batch`` solves its problems in passes of at most this many
+        (vmapped within a pass, passes one after another), so that device memory grows with the
+        pass, not with B; None = as many as make about 2**20 proposals per annealing step
+        (256 problems at the default 64 x 64), which already fills an H100.
     """
 
     eps0: float = 0.05
@@ -142,6 +146,7 @@ class SolverConfig:
     waypoint_proposals: int = 256
     alternatives: int = 3
     min_separation: float = 0.3
+    problems_per_pass: int | None = None
     trajectory_steps: int = 24
     max_base_step: float = 0.15
     max_joint_step: float = 0.25
@@ -185,6 +190,8 @@ class SolverConfig:
         _count("repair_steps", self.repair_steps, minimum=0)
         _count("alternatives", self.alternatives, minimum=0)
         _positive("min_separation", self.min_separation, allow_zero=True)
+        if self.problems_per_pass is not None:
+            _count("problems_per_pass", self.problems_per_pass)
         if self.local_chains > self.num_chains:
             raise ValueError(
                 f"local_chains must be <= num_chains ({self.num_chains}), got {self.local_chains}"

@@ -100,6 +100,7 @@ class _Static:
     footprint: tuple[tuple[float, float], ...]
     extra_terms: tuple[tuple[str, Any], ...] = ()
     coarsen: int = 1  # the annealer reads every coarsen-th voxel of the field
+    per_pass: int = 0  # problems per pass of solve_batch (0 = all in one)
 
 
 def _static(robot: Robot, config: SolverConfig, extra_terms) -> _Static:
@@ -387,12 +388,34 @@ def _dock_many(robot: Robot, static: _Static, seeds, fld, problems: _Problem) ->
     of their own in every new process.
 
     ``fld`` is one field shared by every problem, or (many worlds) fields stacked along a
-    leading batch axis, one per problem.
+    leading batch axis, one per problem. With ``static.per_pass`` set, the B problems run as
+    B / per_pass passes of ``per_pass`` vmapped problems, one pass after another (``lax.map``):
+    pass j holds problems j, j + B/per_pass, ..., so that problems sharded over devices in
+    contiguous blocks give every device its share of every pass.
     """
     batched = fld.values.ndim == 4
-    one = partial(_dock_one, robot, static)
-    keys = jax.vmap(jax.random.key)(seeds)
-    return jax.vmap(one, in_axes=(0, 0 if batched else None, 0))(keys, fld, problems)
+
+    def many(seeds, fld, problems):
+        keys = jax.vmap(jax.random.key)(seeds)
+        one = partial(_dock_one, robot, static)
+        return jax.vmap(one, in_axes=(0, 0 if batched else None, 0))(keys, fld, problems)
+
+    n, c = seeds.shape[0], static.per_pass
+    if not c or c >= n:
+        return many(seeds, fld, problems)
+
+    def split(a):  # (n, ...) -> (n / c passes, c, ...), interleaved
+        return a.reshape(c, n // c, *a.shape[1:]).swapaxes(0, 1)
+
+    def merge(a):
+        return a.swapaxes(0, 1).reshape(n, *a.shape[2:])
+
+    per_problem = (seeds, fld, problems) if batched else (seeds, problems)
+    out = jax.lax.map(
+        lambda xs: many(*xs) if batched else many(xs[0], fld, xs[1]),
+        jax.tree.map(split, per_problem),
+    )
+    return jax.tree.map(merge, out)
 
 
 @partial(jax.jit, static_argnames=("robot",))
@@ -608,10 +631,13 @@ def _run(robot, fld, config, problems: list[_Problem], seed: int, extra_terms):
         raise ValueError(f"seed must be an int in [0, 2**31), got {seed!r}")
     static = _static(robot, config, extra_terms)
     voxel = float(np.asarray((fld[0] if isinstance(fld, list) else fld).voxel_size))
-    static = dataclasses.replace(static, coarsen=coarsen_factor(voxel))
     n = len(problems)
     devices = jax.local_devices()
     size = -(-batch_bucket(n) // len(devices)) * len(devices)  # a multiple of the devices
+    per_pass = _per_pass(config, size, len(devices))
+    static = dataclasses.replace(
+        static, coarsen=coarsen_factor(voxel), per_pass=0 if per_pass == size else per_pass
+    )
     seeds = seed + np.arange(size, dtype=np.uint32)
     batch = _stack(problems + problems[-1:] * (size - n))  # padded rows are discarded
     if isinstance(fld, list):
@@ -634,6 +660,23 @@ def _run(robot, fld, config, problems: list[_Problem], seed: int, extra_terms):
     out = jax.tree.map(lambda a: a[:n], out)
     timing = {"seconds": time.perf_counter() - t0, "compile_seconds": compile_seconds}
     return out, timing | {"program": program, "batch": n}
+
+
+# Proposals per annealing step over all problems of one solve_batch pass: 2**20 fills an H100
+# (objective evaluations/s level off from batch 2**18 to 2**20 in throughput-gpu.json), while
+# the device memory a pass needs grows with it (~16 MB per problem at 64 x 64 proposals).
+_PROPOSALS_PER_PASS = 2**20
+
+
+def _per_pass(config: SolverConfig, size: int, devices: int) -> int:
+    """Problems per pass for a padded batch of ``size``: the largest divisor of ``size`` that is
+    a multiple of ``devices`` and at most ``config.problems_per_pass`` (default: enough
+    problems for ~2**20 proposals per annealing step), never fewer than one per device."""
+    want = config.problems_per_pass or _PROPOSALS_PER_PASS // (
+        config.num_chains * config.proposals_per_chain
+    )
+    want = max(want, devices)
+    return max(c for c in range(devices, min(size, want) + 1, devices) if size % c == 0)
 
 
 def _as_default_float(tree):
