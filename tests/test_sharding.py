@@ -17,8 +17,13 @@ ps = scenes.generate("counter_wall", 0)
 scene = mj.Scene.from_points(ps.points, voxel_size=0.04)
 config = mj.SolverConfig(num_chains=8, proposals_per_chain=16, max_steps=6, trajectory_steps=4,
                          local_chains=2, local_steps=5)
-res = mj.solve_batch(mj.load_robot("stretch"), scene, ps.targets[:3], config=config, seed=2)
-print(json.dumps({"devices": jax.local_device_count(), "q": [r.q.tolist() for r in res]}))
+robot = mj.load_robot("stretch")
+res = mj.solve_batch(robot, scene, ps.targets[:3], config=config, seed=2)
+# nine problems (padded to 16) in four passes of four: one problem of each device per pass
+passes = mj.SolverConfig(**{**config.__dict__, "problems_per_pass": 4})
+many = mj.solve_batch(robot, scene, list(ps.targets[:3]) * 3, config=passes, seed=2)
+print(json.dumps({"devices": jax.local_device_count(), "q": [r.q.tolist() for r in res],
+                  "passes": [r.q.tolist() for r in many[:8]]}))
 """
 
 
@@ -44,3 +49,5 @@ def test_four_devices_match_one():
     one, four = _run(1), _run(4)
     assert one["devices"] == 1 and four["devices"] == 4
     assert four["q"] == one["q"]
+    assert four["passes"] == one["passes"]
+    assert one["passes"][:3] == one["q"]  # the same seeds and problems, solved in passes

@@ -1,6 +1,8 @@
 """The docking solver on procedural scenes, against a brute-force reference; determinism,
 recompilation, trajectories, arms, sequences and impossible problems."""
 
+import dataclasses
+
 import jax
 import jax.numpy as jnp
 import numpy as np
@@ -148,6 +150,27 @@ def test_same_seed_same_answer_and_no_recompile(stretch, family_scenes, config):
     assert c.stats["compile_seconds"] == 0.0 and not np.array_equal(a.q, c.q)
 
 
+def test_passes_give_the_answers_of_one_pass(stretch, family_scenes, family_results, config):
+    """solve_batch in passes of two problems (lax.map over vmapped passes) = one vmapped call."""
+    ps, scene = family_scenes["fridge"]
+    assert len(ps.targets) > 2
+    passes = dataclasses.replace(config, problems_per_pass=2)
+    split = mj.solve_batch(stretch, scene, ps.targets, config=passes, seed=0)
+    for a, b in zip(family_results["fridge"], split, strict=True):
+        np.testing.assert_array_equal(a.q, b.q)
+        assert a.feasible == b.feasible and a.cost == b.cost
+
+
+@pytest.mark.parametrize(
+    "size, devices, per_pass, want",
+    [(1024, 1, None, 256), (64, 1, None, 64), (4096, 4, None, 256), (8, 1, 3, 2), (8, 4, 1, 4),
+     (12, 4, 5, 4), (12, 2, 5, 4)],
+)
+def test_pass_size(size, devices, per_pass, want):
+    config = mj.SolverConfig(problems_per_pass=per_pass)
+    assert solver._per_pass(config, size, devices) == want
+
+
 # The default budget stops early (30 steps, patience 6: a 0.5 s solve); there the seeds spread
 # 6.6 cm over the local minima of this valley (measured 2026-12-14). With the budget below the
 # annealer converges: 3.7 cm over seeds 0-3 (4.8 cm over seeds 0-5), costs within 0.8 %.
@@ -263,6 +286,7 @@ def test_bad_start_and_targets(stretch, family_scenes):
         ({"r_min": 0.9, "r_max": 0.5}, "r_min must be <= r_max"),
         ({"eps0": float("nan")}, "eps0 must be a finite number"),
         ({"num_chains": 0}, "num_chains must be an int >= 1"),
+        ({"problems_per_pass": 0}, "problems_per_pass must be an int >= 1, got 0"),
     ],
 )
 def test_bad_config(kwargs, match):
