@@ -9,6 +9,8 @@ import subprocess
 import sys
 from pathlib import Path
 
+import pytest
+
 ROOT = Path(__file__).resolve().parent.parent
 BENCHMARKS = {
     "throughput": {"evals_per_s", "fk_per_s", "field_per_s"},
@@ -42,3 +44,18 @@ def test_quick_benchmarks_write_results(tmp_path):
         assert "loadavg_1_5_15" in record["config"]["machine"]
         assert summary_keys <= set(record["summary"]), f"{name}: {set(record['summary'])}"
         assert files[0].with_suffix(".md").exists()
+
+
+@pytest.mark.slow  # compiles seven small programs (about a minute on 2 cores)
+def test_stages_profile_covers_every_stage(tmp_path):
+    from benchmarks import stages
+
+    record = stages.main(["--quick", "--out", str(tmp_path)])
+    assert (tmp_path / f"stages-{record['backend']}.json").exists()
+    by_stage = {(r["B"], r["stage"]): r for r in record["rows"]}
+    for b in stages.QUICK_SIZES:
+        for name in ("anneal", "anneal_step", "polish", "repair", "trajectory", "total"):
+            assert by_stage[b, name]["seconds"] > 0, (b, name)
+        # the whole program does at least the annealing's work
+        assert by_stage[b, "anneal_step"]["seconds"] < by_stage[b, "total"]["seconds"]
+        assert by_stage[b, "anneal"]["annealing_steps_mean"] >= 1

@@ -1,0 +1,139 @@
+"""Where a solve's time goes: each stage of the docking program (``solver._dock_one``) compiled
+on its own and timed, vmapped over B problems as ``solve_batch`` runs them.
+
+Stages, in the solver's order: ``anneal`` (the annealer on the coarse field, its periodic local
+search included), ``anneal_step`` (one annealing step of num_chains x proposals_per_chain
+proposals: the anneal's time at ``max_steps`` 1 and 5, differenced), ``polish`` (the two-step-size
+descent from the best chains), ``repair`` (the verdict on the dense check points, and the
+descent on the criteria), ``trajectory`` (Algorithm 1's waypoints) and ``total`` (the whole
+``_dock_one``, as the solver runs it). The shares are stage time over ``total``.
+
+    python -m benchmarks.stages [--quick] [--out DIR]
+
+The problems are those of ``benchmarks.solve_batch`` (counter_wall seed 0, jittered targets).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+from collections.abc import Sequence
+from typing import Any
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from benchmarks import common
+from benchmarks import solve_batch as solve_batch_bench
+from motojax import anneal, solver
+
+CPU_SIZES = (1, 8)
+GPU_SIZES = (1, 256, 1024)
+QUICK_SIZES = (1, 2)
+
+
+def stage_functions(robot, static, fld) -> dict[str, Any]:
+    """Per-problem stage functions, vmapped over (keys, problems[, inputs]) and jitted."""
+
+    def objective_fns(p):
+        objective = solver._objective(static, p.params)
+        ctx = solver._context(robot, fld, p)
+        coarse = solver._context(robot, solver._coarse(fld, static.coarsen), p)
+        return (lambda x: objective(x, ctx)[0]), (lambda x: objective(x, coarse)[0])
+
+    def annealer(cfg):
+        def run(k, p):
+            _, coarse_fn = objective_fns(p)
+            x0 = jnp.clip(p.start, p.lower, p.upper)
+            return anneal.run_fn(k, coarse_fn, p.lower, p.upper, cfg, x0=x0)
+
+        return run
+
+    def polish(p, res):
+        return solver._polish(objective_fns(p)[0], res, p, static)[0]
+
+    def repair(p, q):
+        return solver._repair(robot, static, fld, p, q)[0]
+
+    def trajectory(k, p, q):
+        return solver._trajectory(robot, static, k, fld, p, q)[0]
+
+    def total(k, p):
+        return solver._dock_one(robot, static, k, fld, p)
+
+    steps = {
+        f"anneal_{n}": annealer(dataclasses.replace(static.anneal, max_steps=n, patience=10**6))
+        for n in (1, 5)
+    }
+    fns = {"anneal": annealer(static.anneal), **steps, "polish": polish, "repair": repair}
+    fns |= {"trajectory": trajectory, "total": total}
+    return {name: jax.jit(jax.vmap(fn)) for name, fn in fns.items()}
+
+
+def measure(robot, config, scene, targets, repeats: int) -> list[dict[str, Any]]:
+    """One row per stage for these B problems."""
+    static = solver._static(robot, config, None)
+    static = dataclasses.replace(static, coarsen=solver.coarsen_factor(float(scene.field.voxel_size)))
+    fld = solver._as_default_float(scene.field)
+    problems = [
+        solver._problem(robot, config, t, robot.home(), 0, None, fld=scene.field) for t in targets
+    ]
+    p = jax.device_put(solver._as_default_float(solver._stack(problems)))
+    keys = jax.vmap(jax.random.key)(jnp.arange(len(targets), dtype=jnp.uint32))
+    fns = stage_functions(robot, static, fld)
+    res = fns["anneal"](keys, p)
+    q = fns["polish"](p, res)
+    args = {
+        "anneal": (keys, p),
+        "anneal_1": (keys, p),
+        "anneal_5": (keys, p),
+        "polish": (p, res),
+        "repair": (p, q),
+        "trajectory": (keys, p, q),
+        "total": (keys, p),
+    }
+    seconds = {}
+    for name, fn in fns.items():
+        seconds[name] = common.time_call(lambda fn=fn, a=args[name]: fn(*a), repeats)["median_s"]
+    seconds["anneal_step"] = (seconds.pop("anneal_5") - seconds.pop("anneal_1")) / 4
+    b = len(targets)
+    steps = float(np.mean(np.asarray(res.steps)))
+    rows = []
+    for name in ("anneal", "anneal_step", "polish", "repair", "trajectory", "total"):
+        rows.append(
+            {
+                "B": b,
+                "stage": name,
+                "seconds": seconds[name],
+                "share": seconds[name] / seconds["total"],
+                "annealing_steps_mean": steps if name == "anneal" else None,
+                "proposals_per_s": (
+                    b * config.num_chains * config.proposals_per_chain / seconds[name]
+                    if name == "anneal_step"
+                    else None
+                ),
+            }
+        )
+    return rows
+
+
+def main(argv: Sequence[str] | None = None) -> dict:
+    args = common.parse_args(__doc__, argv)
+    gpu = jax.default_backend() == "gpu"
+    sizes = QUICK_SIZES if args.quick else (GPU_SIZES if gpu else CPU_SIZES)
+    config = common.solver_config(args.quick)
+    robot = common.robot("stretch")
+    scene, targets = solve_batch_bench._targets(max(sizes))
+    rows = []
+    for b in common.progress(sizes, "stages batch sizes"):
+        rows += measure(robot, config, scene, targets[:b], repeats=3 if args.quick else 5)
+    summary = {}
+    for r in rows:
+        summary[f"{r['stage']}_share_B{r['B']}"] = r["share"]
+        summary[f"{r['stage']}_seconds_B{r['B']}"] = r["seconds"]
+    config_dict = {"sizes": list(sizes), "solver": repr(config), "scene": "counter_wall seed 0"}
+    return common.write_results("stages", args, config_dict, rows, summary)
+
+
+if __name__ == "__main__":
+    main()
