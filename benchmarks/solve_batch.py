@@ -8,6 +8,7 @@ copy) and float32 matmul rate, the two numbers the roofline in benchmarks/GPU.md
 
 from __future__ import annotations
 
+import dataclasses
 import time
 from collections.abc import Sequence
 
@@ -17,6 +18,11 @@ import numpy as np
 
 import motojax as mj
 from benchmarks import common
+from motojax import solver
+
+
+GPU_SIZES = (1024, 4096)  # B = 1 is timed by solver_vs_scipy (one solve at a time)
+ONE_PASS_B = 1024  # on a GPU, B = 1,024 is also timed as one pass (no passes) for comparison
 
 
 def _targets(n: int) -> tuple[mj.Scene, np.ndarray]:
@@ -28,20 +34,25 @@ def _targets(n: int) -> tuple[mj.Scene, np.ndarray]:
 
 
 def _time_batch(robot, scene, targets, config) -> dict:
+    size = solver.batch_bucket(len(targets))
+    per_pass = solver._per_pass(config, size, jax.local_device_count())
     first = mj.solve_batch(robot, scene, targets, config=config, seed=0)
     times = [
         mj.solve_batch(robot, scene, targets, config=config, seed=s)[0].stats["seconds"]
         for s in (1, 2)
     ]
     feasible = np.mean([r.feasible for r in first])
-    return {
+    row = {
         "B": len(targets),
+        "per_pass": per_pass,
         "compile_s": first[0].stats["compile_seconds"],
         "seconds_median": float(np.median(times)),
         "problems_per_s": len(targets) / float(np.median(times)),
         "evaluations_per_s": sum(r.stats["evaluations"] for r in first) / float(np.median(times)),
         "feasible_rate": float(feasible),
     }
+    print(row, flush=True)  # as it comes: a run stopped at its time limit still shows it
+    return row
 
 
 def _bandwidth_gbs(n: int = 1 << 28) -> float:
@@ -69,7 +80,7 @@ def _matmul_tflops(n: int = 8192) -> float:
 def main(argv: Sequence[str] | None = None) -> dict:
     args = common.parse_args(__doc__, argv)
     gpu = jax.default_backend() == "gpu"
-    sizes = (1, 16, 64) if args.quick else ((1, 256, 1024, 4096) if gpu else (1, 16, 64))
+    sizes = (1, 16, 64) if args.quick else (GPU_SIZES if gpu else (1, 16, 64))
     config = common.solver_config(args.quick)
     robot = common.robot("stretch")
     scene, targets = _targets(max(sizes))
@@ -80,14 +91,21 @@ def main(argv: Sequence[str] | None = None) -> dict:
         except MemoryError as err:  # the solver's own clear error: record it and stop
             rows.append({"B": b, "error": str(err)})
             break
+    if gpu and any(r.get("B") == ONE_PASS_B for r in rows):  # the same B as one vmapped pass
+        one_pass = dataclasses.replace(config, problems_per_pass=ONE_PASS_B)
+        try:
+            rows.append(_time_batch(robot, scene, targets[:ONE_PASS_B], one_pass))
+        except MemoryError as err:
+            rows.append({"B": ONE_PASS_B, "per_pass": ONE_PASS_B, "error": str(err)})
     rows, refused = [r for r in rows if "error" not in r], [r for r in rows if "error" in r]
-    summary = {"largest_B": rows[-1]["B"], "seconds_largest_B": rows[-1]["seconds_median"]}
+    largest = max(rows, key=lambda r: r["B"])
+    summary = {"largest_B": largest["B"], "seconds_largest_B": largest["seconds_median"]}
     if refused:
         summary["refused"] = refused[0]
     summary["problems_per_s_best"] = max(r["problems_per_s"] for r in rows)
     for r in rows:
         if r["B"] == 1024:
-            summary["seconds_B1024"] = r["seconds_median"]
+            summary[f"seconds_B1024_per_pass_{r['per_pass']}"] = r["seconds_median"]
     if gpu:
         summary["bandwidth_gbs"] = _bandwidth_gbs()
         summary["matmul_f32_tflops"] = _matmul_tflops()

@@ -12,7 +12,9 @@ SciPy gets the paper's setting: its defaults (maxiter=1000, visit 2.62, accept -
 local search) with ``maxfun`` = 20,000 objective calls, whichever ends first; ``--quick`` uses
 a small maxfun (measured: at these defaults SciPy stops at maxiter with about 13,000 calls, so
 the cap rarely binds). motojax's seconds include Algorithm 1's trajectory and the verification,
-which the SciPy run does not compute. Then all problems again in one ``solve_batch`` call (many
+which the SciPy run does not compute. SciPy's objective runs on the host CPU also where JAX's
+default device is a GPU (one candidate per call: a device round trip per call would slow it
+several-fold); motojax runs on the default device. Then all problems again in one ``solve_batch`` call (many
 worlds) for the per-problem time of batched docking.
 
     python -m benchmarks.solver_vs_scipy [--quick] [--out DIR]
@@ -155,7 +157,11 @@ def main(argv: Sequence[str] | None = None) -> dict[str, Any]:
     items = problem_list(args.quick)
     _, compiles = compare(items[0], args.quick, voxel)  # warm-up: compiles both
     call_us = objective_call_us(items[0], args.quick, voxel)
-    rows = [compare(it, args.quick, voxel)[0] for it in common.progress(items, "vs scipy")]
+    rows = []
+    for it in common.progress(items, "vs scipy"):
+        rows.append(compare(it, args.quick, voxel)[0])
+        keys = ("family", "target", "motojax_s", "scipy_s", "speedup", "motojax_feasible")
+        print({k: rows[-1][k] for k in keys}, flush=True)  # a run stopped early still shows it
     config = {
         "robot": ROBOT,
         "problems": len(items),

@@ -28,7 +28,7 @@ from benchmarks import solve_batch as solve_batch_bench
 from motojax import anneal, solver
 
 CPU_SIZES = (1, 8)
-GPU_SIZES = (1, 256, 1024)
+GPU_SIZES = (1024,)
 QUICK_SIZES = (1, 2)
 
 
@@ -126,7 +126,7 @@ def main(argv: Sequence[str] | None = None) -> dict:
     scene, targets = solve_batch_bench._targets(max(sizes))
     rows = []
     for b in common.progress(sizes, "stages batch sizes"):
-        rows += measure(robot, config, scene, targets[:b], repeats=3 if args.quick else 5)
+        rows += measure(robot, config, scene, targets[:b], repeats=3 if args.quick or gpu else 5)
     summary = {}
     for r in rows:
         summary[f"{r['stage']}_share_B{r['B']}"] = r["share"]

@@ -54,12 +54,20 @@ def solver_problem(
 
 
 def batched_objective(
-    robot: Robot, scene: Scene, problem: DockingProblem, config: SolverConfig
+    robot: Robot,
+    scene: Scene,
+    problem: DockingProblem,
+    config: SolverConfig,
+    device: jax.Device | None = None,
 ) -> Callable[[jax.Array], tuple[jax.Array, dict]]:
     """``q`` (..., dof) -> (total (...), terms): the solver's compiled objective (the same
-    program ``mj.evaluate`` runs) with the problem put on device once."""
+    program ``mj.evaluate`` runs) with the problem put on device once (on ``device`` when
+    given: the computation then follows it)."""
     p, static = solver_problem(robot, scene, problem, config)
-    return partial(solver._evaluate_many, robot, static, scene.field, p)
+    fld = scene.field
+    if device is not None:
+        fld, p = jax.device_put((fld, p), device)
+    return partial(solver._evaluate_many, robot, static, fld, p)
 
 
 def single_objective(

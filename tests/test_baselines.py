@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import math
 
+import jax
 import numpy as np
 import pytest
 
@@ -64,6 +65,19 @@ def test_single_objective_matches_evaluate(stretch, fridge):
     q[:2] = problem.target[:2] - 0.6
     total, _ = mj.evaluate(stretch, scene, problem, q[None])
     assert f(q) == pytest.approx(float(total[0]), rel=1e-5)
+
+
+def test_objective_on_a_named_device_follows_it(stretch, fridge):
+    """The baseline's objective placed on the host CPU (as on a GPU machine) runs there."""
+    scene, problem = fridge
+    cpu = jax.devices("cpu")[0]
+    fn = baselines.batched_objective(stretch, scene, problem, mj.SolverConfig(), device=cpu)
+    q = np.tile(stretch.home(), (3, 1))
+    q[:, :2] = problem.target[:2] - [[0.6, 0.6], [0.7, 0.2], [-0.5, 0.4]]
+    total, _ = fn(q)
+    assert total.devices() == {cpu}
+    expected, _ = mj.evaluate(stretch, scene, problem, q)
+    np.testing.assert_allclose(np.asarray(total), np.asarray(expected), rtol=1e-5)
 
 
 def test_arm_direction_stretch_right_dual_piper_front(stretch, dual_piper):
