@@ -19,7 +19,8 @@ from pathlib import Path
 # Quick runs share one small solver program: solver_vs_scipy compiles it, docking_suite and the
 # scaling sweeps (and, through the persistent cache, scaling's subprocess) reuse it.
 ORDER = ("solver_vs_scipy", "docking_suite", "scaling", "throughput", "fk")
-FULL_ONLY = ("solve_batch", "startup", "stages")  # each compiles its own programs: reference runs only
+# each of these compiles its own programs: reference runs only
+FULL_ONLY = ("solve_batch", "startup", "stages")
 
 
 def main(argv: Sequence[str] | None = None) -> int:

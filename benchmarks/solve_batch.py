@@ -20,7 +20,6 @@ import motojax as mj
 from benchmarks import common
 from motojax import solver
 
-
 GPU_SIZES = (1024, 4096)  # B = 1 is timed by solver_vs_scipy (one solve at a time)
 ONE_PASS_B = 1024  # on a GPU, B = 1,024 is also timed as one pass (no passes) for comparison
 

@@ -14,14 +14,17 @@ a small maxfun (measured: at these defaults SciPy stops at maxiter with about 13
 the cap rarely binds). motojax's seconds include Algorithm 1's trajectory and the verification,
 which the SciPy run does not compute. SciPy's objective runs on the host CPU also where JAX's
 default device is a GPU (one candidate per call: a device round trip per call would slow it
-several-fold); motojax runs on the default device. Then all problems again in one ``solve_batch`` call (many
-worlds) for the per-problem time of batched docking.
+several-fold); motojax runs on the default device. Then all problems again in one
+``solve_batch`` call (many worlds) for the per-problem time of batched docking. Outside
+``--quick`` every problem is also solved at a lighter budget (``LIGHT``: 16 annealing chains
+instead of 64), the ``light_*`` keys: speed against quality.
 
     python -m benchmarks.solver_vs_scipy [--quick] [--out DIR]
 """
 
 from __future__ import annotations
 
+import dataclasses
 import statistics
 import time
 from collections.abc import Sequence
@@ -38,6 +41,9 @@ MAXFUN = 20_000
 QUICK_FAMILIES = ("table_room", "shelf", "fridge")
 QUICK_MAXFUN = 300
 ROBOT = "stretch"
+# A lighter annealing budget (16 chains instead of 64: 1,024 proposals per step), solved on the
+# same problems: how speed trades against feasibility and cost.
+LIGHT = {"num_chains": 16}
 
 
 def problem_list(quick: bool) -> list[dict[str, Any]]:
@@ -73,6 +79,11 @@ def compare(item: dict[str, Any], quick: bool, voxel: float) -> tuple[dict[str, 
     row |= _side("motojax", ours) | _side("scipy", theirs)
     row["speedup"] = theirs.stats["seconds"] / ours.stats["seconds"]
     row["cost_ratio"] = ours.cost / theirs.cost if theirs.cost > 0 else None
+    if not quick:
+        light = mj.solve(robot, scene, problem, dataclasses.replace(config, **LIGHT), seed=0)
+        row["light_feasible"], row["light_s"] = light.feasible, light.stats["seconds"]
+        row["light_speedup"] = theirs.stats["seconds"] / light.stats["seconds"]
+        row["light_cost_ratio"] = light.cost / theirs.cost if theirs.cost > 0 else None
     row["trajectory_ok"] = ours.stats["trajectory_ok"]
     compiles = {"motojax": ours.stats["compile_seconds"], "scipy": theirs.stats["compile_seconds"]}
     return row, compiles
@@ -125,7 +136,16 @@ def summarize(rows: list[dict[str, Any]], compiles: dict[str, float]) -> dict[st
         return sum(bool(r[key]) for r in rows) / len(rows)
 
     speedups = [r["speedup"] for r in rows]
-    return {
+    light = {}
+    if "light_s" in rows[0]:
+        light = {
+            "light_config": LIGHT,
+            "light_speedup_median": med("light_speedup"),
+            "light_feasible_rate": rate("light_feasible"),
+            "light_cost_ratio_median": med("light_cost_ratio"),
+            "light_seconds_median": med("light_s"),
+        }
+    return light | {
         "problems": len(rows),
         "speedup_median": med("speedup"),
         "speedup_min": min(speedups),
@@ -184,7 +204,7 @@ def main(argv: Sequence[str] | None = None) -> dict[str, Any]:
         "family", "seed", "target", "motojax_feasible", "scipy_feasible", "motojax_cost",
         "scipy_cost", "motojax_reach_cm", "scipy_reach_cm", "motojax_clear_cm",
         "scipy_clear_cm", "motojax_s", "scipy_s", "speedup", "motojax_evals_per_s",
-        "scipy_evals_per_s",
+        "scipy_evals_per_s", "light_feasible", "light_s", "light_speedup",
     ]  # fmt: skip
     notes = (
         "speedup = SciPy seconds / motojax seconds (compile excluded); cost on one objective. "

@@ -73,7 +73,8 @@ def stage_functions(robot, static, fld) -> dict[str, Any]:
 def measure(robot, config, scene, targets, repeats: int) -> list[dict[str, Any]]:
     """One row per stage for these B problems."""
     static = solver._static(robot, config, None)
-    static = dataclasses.replace(static, coarsen=solver.coarsen_factor(float(scene.field.voxel_size)))
+    voxel = float(scene.field.voxel_size)
+    static = dataclasses.replace(static, coarsen=solver.coarsen_factor(voxel))
     fld = solver._as_default_float(scene.field)
     problems = [
         solver._problem(robot, config, t, robot.home(), 0, None, fld=scene.field) for t in targets
