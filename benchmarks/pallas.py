@@ -269,6 +269,7 @@ def _timed(s: Setup, kind: str, variant: str, cfg: pc.Config | None, fn, x, n, r
         row |= {"per_s": n / t["median_s"], "median_s": t["median_s"], "spread": t["spread"]}
     except Exception as exc:
         row["error"] = _short(exc)
+    print(row, flush=True)  # as it comes: a run stopped at its limit still shows how far it got
     return row
 
 
