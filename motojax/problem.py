@@ -118,7 +118,7 @@ class SolverConfig:
     problems_per_pass: ``solve_batch`` solves its problems in passes of at most this many
         (vmapped within a pass, passes one after another), so that device memory grows with the
         pass, not with B; None = as many as make about 2**20 proposals per annealing step
-        (256 problems at the default 64 x 64), which already fills an H100.
+        (256 problems at the default 64 x 64), which already fills a GPU.
     """
 
     eps0: float = 0.05

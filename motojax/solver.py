@@ -662,9 +662,10 @@ def _run(robot, fld, config, problems: list[_Problem], seed: int, extra_terms):
     return out, timing | {"program": program, "batch": n}
 
 
-# Proposals per annealing step over all problems of one solve_batch pass: 2**20 fills an H100
-# (objective evaluations/s level off from batch 2**18 to 2**20 in throughput-gpu.json), while
-# the device memory a pass needs grows with it (~16 MB per problem at 64 x 64 proposals).
+# Proposals per annealing step over all problems of one solve_batch pass: 2**20 fills a GPU
+# (on the H200 of throughput-gpu.json, objective evaluations/s at batch 2**20 are within 2 % of
+# those at 2**22), while the device memory a pass needs grows with it (~16 MB per problem at
+# 64 x 64 proposals).
 _PROPOSALS_PER_PASS = 2**20
 
 
