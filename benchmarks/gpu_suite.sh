@@ -17,7 +17,9 @@ export PYTHONPATH=/tmp/site:$PWD PYTHONUNBUFFERED=1 NCCL_NVLS_ENABLE=0
 [ -f .whl/COMMIT ] && export MOTOJAX_COMMIT=$(cat .whl/COMMIT)
 [ -e motojax/kernels ] || ln -sfn ../kernels motojax/kernels
 nvidia-smi --query-gpu=name,memory.total --format=csv,noheader | tee "$RES/gpu.txt"
-names=${*:-"pallas:200 solve_batch:170 docking_suite:110 solver_vs_scipy:110"}
+# Seen on an H200 (2026-12-14): each docking program compiles in ~25 s, solver_vs_scipy needs
+# ~5 min (26 SciPy runs on the host CPU), pallas more than 150 s: run pallas in a call of its own.
+names=${*:-"solve_batch:220 solver_vs_scipy:330"}
 for item in $names; do
   name=${item%%:*}; limit=${item##*:}
   start=$(date +%s)
