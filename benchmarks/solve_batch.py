@@ -18,7 +18,6 @@ import numpy as np
 
 import motojax as mj
 from benchmarks import common
-from motojax import solver
 
 GPU_SIZES = (1024, 4096)  # B = 1 is timed by solver_vs_scipy (one solve at a time)
 ONE_PASS_B = 1024  # on a GPU, B = 1,024 is also timed as one pass (no passes) for comparison
@@ -33,8 +32,6 @@ def _targets(n: int) -> tuple[mj.Scene, np.ndarray]:
 
 
 def _time_batch(robot, scene, targets, config) -> dict:
-    size = solver.batch_bucket(len(targets))
-    per_pass = solver._per_pass(config, size, jax.local_device_count())
     first = mj.solve_batch(robot, scene, targets, config=config, seed=0)
     times = [
         mj.solve_batch(robot, scene, targets, config=config, seed=s)[0].stats["seconds"]
@@ -43,7 +40,7 @@ def _time_batch(robot, scene, targets, config) -> dict:
     feasible = np.mean([r.feasible for r in first])
     row = {
         "B": len(targets),
-        "per_pass": per_pass,
+        "per_pass": first[0].stats["per_pass"],
         "compile_s": first[0].stats["compile_seconds"],
         "seconds_median": float(np.median(times)),
         "problems_per_s": len(targets) / float(np.median(times)),

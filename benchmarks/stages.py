@@ -35,22 +35,16 @@ QUICK_SIZES = (1, 2)
 def stage_functions(robot, static, fld) -> dict[str, Any]:
     """Per-problem stage functions, vmapped over (keys, problems[, inputs]) and jitted."""
 
-    def objective_fns(p):
-        objective = solver._objective(static, p.params)
-        ctx = solver._context(robot, fld, p)
-        coarse = solver._context(robot, solver._coarse(fld, static.coarsen), p)
-        return (lambda x: objective(x, ctx)[0]), (lambda x: objective(x, coarse)[0])
-
     def annealer(cfg):
         def run(k, p):
-            _, coarse_fn = objective_fns(p)
+            _, coarse_fn = solver._objectives(robot, static, fld, p)
             x0 = jnp.clip(p.start, p.lower, p.upper)
             return anneal.run_fn(k, coarse_fn, p.lower, p.upper, cfg, x0=x0)
 
         return run
 
     def polish(p, res):
-        return solver._polish(objective_fns(p)[0], res, p, static)[0]
+        return solver._polish(solver._objectives(robot, static, fld, p)[0], res, p, static)[0]
 
     def repair(p, q):
         return solver._repair(robot, static, fld, p, q)[0]

@@ -169,6 +169,21 @@ def coarsen_factor(voxel_size: float) -> int:
     return 2 if 2.0 * voxel_size <= COARSE_VOXEL + 1e-9 else 1
 
 
+def _objectives(robot: Robot, static: _Static, fld, p: _Problem):
+    """``x`` (dof,) -> total cost on the full field, and on the annealer's coarse copy."""
+    objective = _objective(static, p.params)
+    ctx = _context(robot, fld, p)
+    coarse_ctx = _context(robot, _coarse(fld, static.coarsen), p)
+
+    def fn(x):
+        return objective(x, ctx)[0]
+
+    def coarse_fn(x):
+        return objective(x, coarse_ctx)[0]
+
+    return fn, coarse_fn
+
+
 def _dock_one(robot: Robot, static: _Static, key, fld, p: _Problem) -> _Answer:
     """Anneal one problem, polish and (if needed) repair the answer, build its trajectory and
     verify it.
@@ -179,17 +194,7 @@ def _dock_one(robot: Robot, static: _Static, key, fld, p: _Problem) -> _Answer:
     polish, the repair, the trajectory and the verification read the full-resolution field.
     """
     k_anneal, k_traj = jax.random.split(key)
-    objective = _objective(static, p.params)
-    ctx = _context(robot, fld, p)
-
-    def fn(x):
-        return objective(x, ctx)[0]
-
-    coarse_ctx = _context(robot, _coarse(fld, static.coarsen), p)
-
-    def coarse_fn(x):
-        return objective(x, coarse_ctx)[0]
-
+    fn, coarse_fn = _objectives(robot, static, fld, p)
     x0 = jnp.clip(p.start, p.lower, p.upper)
     res = anneal.run_fn(k_anneal, coarse_fn, p.lower, p.upper, static.anneal, x0=x0)
     q, polish_evals = _polish(fn, res, p, static)
@@ -659,7 +664,7 @@ def _run(robot, fld, config, problems: list[_Problem], seed: int, extra_terms):
         ) from None
     out = jax.tree.map(lambda a: a[:n], out)
     timing = {"seconds": time.perf_counter() - t0, "compile_seconds": compile_seconds}
-    return out, timing | {"program": program, "batch": n}
+    return out, timing | {"program": program, "batch": n, "per_pass": per_pass}
 
 
 # Proposals per annealing step over all problems of one solve_batch pass: 2**20 fills a GPU

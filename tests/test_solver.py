@@ -156,6 +156,7 @@ def test_passes_give_the_answers_of_one_pass(stretch, family_scenes, family_resu
     assert len(ps.targets) > 2
     passes = dataclasses.replace(config, problems_per_pass=2)
     split = mj.solve_batch(stretch, scene, ps.targets, config=passes, seed=0)
+    assert split[0].stats["per_pass"] == 2
     for a, b in zip(family_results["fridge"], split, strict=True):
         np.testing.assert_array_equal(a.q, b.q)
         assert a.feasible == b.feasible and a.cost == b.cost
