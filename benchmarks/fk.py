@@ -58,6 +58,13 @@ def mjx_fns(robot: mj.Robot) -> dict[str, Callable]:
     return {"mjx_keypoints": kin, "mjx_points": pts}
 
 
+def _torch_device() -> str:
+    """Where pytorch-kinematics runs: on a GPU machine, the GPU (as JAX does), else the CPU."""
+    import torch
+
+    return "cuda" if jax.default_backend() == "gpu" and torch.cuda.is_available() else "cpu"
+
+
 def pk_fn(robot: mj.Robot) -> Callable[[np.ndarray], Any]:
     """Batched pytorch-kinematics FK of the robot's MJCF, columns reordered to its joints."""
     import pytorch_kinematics as pk
@@ -68,12 +75,16 @@ def pk_fn(robot: mj.Robot) -> Callable[[np.ndarray], Any]:
     pk_mjcf.JOINT_TYPE_MAP = {int(k): v for k, v in pk_mjcf.JOINT_TYPE_MAP.items()}
     fname = mj.robot.BUILTINS[robot.name][0]
     xml = resources.files("motojax.assets").joinpath(fname).read_text()
-    chain = pk.build_chain_from_mjcf(xml).to(dtype=torch.float32)
+    device = _torch_device()
+    chain = pk.build_chain_from_mjcf(xml).to(dtype=torch.float32, device=device)
     cols = [robot.joint_names.index(j) for j in chain.get_joint_parameter_names()]
 
     def fk(q: np.ndarray):
         with torch.no_grad():
-            return chain.forward_kinematics(torch.from_numpy(q[:, cols]))
+            out = chain.forward_kinematics(torch.from_numpy(q[:, cols]).to(device))
+        if device == "cuda":
+            torch.cuda.synchronize()
+        return out
 
     return fk
 
@@ -181,6 +192,7 @@ def main(argv: Sequence[str] | None = None) -> dict[str, Any]:
         "robots": list(ROBOTS),
         "cap_seconds_per_call": CAP_S,
         "dtype": "float32 (MJX, pytorch-kinematics); float64 (MuJoCo C)",
+        "pytorch_kinematics_device": _torch_device(),
         "torch_threads": f"best of 1 and {torch.get_num_threads()} (row 'threads')",
         "timing": "median of repeats after a warm-up call (repeats fill ~1 s, 3 to 50)",
         "cap": f"pytorch-kinematics / MuJoCo loop skip a size once a call exceeds {CAP_S} s "
