@@ -219,13 +219,18 @@ def main(argv: Sequence[str] | None = None) -> dict[str, Any]:
     per_eval = [1e6 * r["scipy_s"] / r["scipy_evals"] for r in rows]
     summary["scipy_us_per_eval_median"] = statistics.median(per_eval)
     summary["scipy_overhead_share"] = 1.0 - call_us / summary["scipy_us_per_eval_median"]
+
+    def write():
+        return common.write_results(
+            "solver_vs_scipy", args, config, rows, summary, columns=columns, notes=notes
+        )
+
+    write()  # the single-solve results, kept if a time limit stops the batch below
     summary |= batched(items, args.quick, voxel)
     summary["speedup_batched_median"] = statistics.median(
         r["scipy_s"] / summary["batch_s_per_problem"] for r in rows
     )
-    return common.write_results(
-        "solver_vs_scipy", args, config, rows, summary, columns=columns, notes=notes
-    )
+    return write()
 
 
 if __name__ == "__main__":
