@@ -118,7 +118,9 @@ class SolverConfig:
     problems_per_pass: ``solve_batch`` solves its problems in passes of at most this many
         (vmapped within a pass, passes one after another), so that device memory grows with the
         pass, not with B; None = as many as make about 2**20 proposals per annealing step
-        (256 problems at the default 64 x 64), which already fills a GPU.
+        on a GPU (256 problems at the default 64 x 64), which already fills the card, and
+        2**12 on a CPU (one problem at 64 x 64: each then stops at its own patience instead of
+        waiting for the slowest problem of its pass).
     """
 
     eps0: float = 0.05

@@ -639,7 +639,7 @@ def _run(robot, fld, config, problems: list[_Problem], seed: int, extra_terms):
     n = len(problems)
     devices = jax.local_devices()
     size = -(-batch_bucket(n) // len(devices)) * len(devices)  # a multiple of the devices
-    per_pass = _per_pass(config, size, len(devices))
+    per_pass = _per_pass(config, size, len(devices), devices[0].platform)
     static = dataclasses.replace(
         static, coarsen=coarsen_factor(voxel), per_pass=0 if per_pass == size else per_pass
     )
@@ -667,18 +667,24 @@ def _run(robot, fld, config, problems: list[_Problem], seed: int, extra_terms):
     return out, timing | {"program": program, "batch": n, "per_pass": per_pass}
 
 
-# Proposals per annealing step over all problems of one solve_batch pass: 2**20 fills a GPU
-# (on the H200 of throughput-gpu.json, objective evaluations/s at batch 2**20 are within 2 % of
-# those at 2**22), while the device memory a pass needs grows with it (~16 MB per problem at
-# 64 x 64 proposals).
-_PROPOSALS_PER_PASS = 2**20
+# Proposals per annealing step over all problems of one solve_batch pass. On a GPU, 2**20
+# fills the card (on the H200 of throughput-gpu.json, objective evaluations/s at batch 2**20
+# are within 2 % of those at 2**22), while the device memory a pass needs grows with it
+# (~16 MB per problem at 64 x 64 proposals). On a CPU one default problem (64 x 64) already
+# keeps the cores busy, and a vmapped pass anneals until its slowest problem stops: on the
+# 2-core CPU, 8 default problems of 8 worlds took 3.1-4.5 s in passes of one against 6.1-6.4 s
+# in passes of two or eight (at 16 chains, 1,024 proposals a problem, passes of 4-8 were best).
+_PROPOSALS_PER_PASS = {"cpu": 2**12}
+_PROPOSALS_PER_PASS_DEFAULT = 2**20
 
 
-def _per_pass(config: SolverConfig, size: int, devices: int) -> int:
-    """Problems per pass for a padded batch of ``size``: the largest divisor of ``size`` that is
-    a multiple of ``devices`` and at most ``config.problems_per_pass`` (default: enough
-    problems for ~2**20 proposals per annealing step), never fewer than one per device."""
-    want = config.problems_per_pass or _PROPOSALS_PER_PASS // (
+def _per_pass(config: SolverConfig, size: int, devices: int, platform: str = "gpu") -> int:
+    """Problems per pass for a padded batch of ``size`` on ``devices`` devices of ``platform``:
+    the largest divisor of ``size`` that is a multiple of ``devices`` and at most
+    ``config.problems_per_pass`` (default: enough problems for the platform's proposals per
+    annealing step, ``_PROPOSALS_PER_PASS``), never fewer than one per device."""
+    proposals = _PROPOSALS_PER_PASS.get(platform, _PROPOSALS_PER_PASS_DEFAULT)
+    want = config.problems_per_pass or proposals // (
         config.num_chains * config.proposals_per_chain
     )
     want = max(want, devices)

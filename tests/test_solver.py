@@ -151,25 +151,36 @@ def test_same_seed_same_answer_and_no_recompile(stretch, family_scenes, config):
 
 
 def test_passes_give_the_answers_of_one_pass(stretch, family_scenes, family_results, config):
-    """solve_batch in passes of two problems (lax.map over vmapped passes) = one vmapped call."""
+    """solve_batch in passes of two problems (lax.map over vmapped passes) = one vmapped call.
+    On the CPU the default is a pass per problem (each stops at its own patience)."""
     ps, scene = family_scenes["fridge"]
     assert len(ps.targets) > 2
+    if jax.default_backend() == "cpu":
+        assert family_results["fridge"][0].stats["per_pass"] == 1
+    one = mj.solve_batch(
+        stretch, scene, ps.targets, config=dataclasses.replace(config, problems_per_pass=1024)
+    )
     passes = dataclasses.replace(config, problems_per_pass=2)
     split = mj.solve_batch(stretch, scene, ps.targets, config=passes, seed=0)
+    assert one[0].stats["per_pass"] == solver.batch_bucket(len(ps.targets))
     assert split[0].stats["per_pass"] == 2
-    for a, b in zip(family_results["fridge"], split, strict=True):
+    for a, b in zip(one, split, strict=True):
         np.testing.assert_array_equal(a.q, b.q)
         assert a.feasible == b.feasible and a.cost == b.cost
 
 
 @pytest.mark.parametrize(
-    "size, devices, per_pass, want",
-    [(1024, 1, None, 256), (64, 1, None, 64), (4096, 4, None, 256), (8, 1, 3, 2), (8, 4, 1, 4),
-     (12, 4, 5, 4), (12, 2, 5, 4)],
+    "size, devices, per_pass, platform, want",
+    [(1024, 1, None, "gpu", 256), (64, 1, None, "gpu", 64), (4096, 4, None, "gpu", 256),
+     (8, 1, 3, "gpu", 2), (8, 4, 1, "gpu", 4), (12, 4, 5, "gpu", 4), (12, 2, 5, "gpu", 4),
+     (1024, 1, None, "cpu", 1), (16, 4, None, "cpu", 4), (8, 1, 4, "cpu", 4)],
 )
-def test_pass_size(size, devices, per_pass, want):
+def test_pass_size(size, devices, per_pass, platform, want):
     config = mj.SolverConfig(problems_per_pass=per_pass)
-    assert solver._per_pass(config, size, devices) == want
+    assert solver._per_pass(config, size, devices, platform) == want
+    if per_pass is None and platform == "cpu":  # 16 x 64 proposals: four problems a pass
+        light = mj.SolverConfig(num_chains=16)
+        assert solver._per_pass(light, size, devices, platform) == max(4, devices)
 
 
 # The default budget stops early (30 steps, patience 6: a 0.5 s solve); there the seeds spread
