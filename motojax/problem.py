@@ -120,7 +120,8 @@ class SolverConfig:
         pass, not with B; None = as many as make about 2**20 proposals per annealing step
         on a GPU (256 problems at the default 64 x 64), which already fills the card, and
         2**12 on a CPU (one problem at 64 x 64: each then stops at its own patience instead of
-        waiting for the slowest problem of its pass).
+        waiting for the slowest problem of its pass). Pass sizes of two or more give the
+        answers of one pass; a pass of one can differ from them in float rounding.
     """
 
     eps0: float = 0.05
