@@ -678,7 +678,7 @@ _PROPOSALS_PER_PASS = {"cpu": 2**12}
 _PROPOSALS_PER_PASS_DEFAULT = 2**20
 
 
-def _per_pass(config: SolverConfig, size: int, devices: int, platform: str = "gpu") -> int:
+def _per_pass(config: SolverConfig, size: int, devices: int, platform: str) -> int:
     """Problems per pass for a padded batch of ``size`` on ``devices`` devices of ``platform``:
     the largest divisor of ``size`` that is a multiple of ``devices`` and at most
     ``config.problems_per_pass`` (default: enough problems for the platform's proposals per
