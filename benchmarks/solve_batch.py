@@ -20,7 +20,9 @@ import motojax as mj
 from benchmarks import common
 
 GPU_SIZES = (1024, 4096)  # B = 1 is timed by solver_vs_scipy (one solve at a time)
-ONE_PASS_B = 1024  # on a GPU, B = 1,024 is also timed as one pass (no passes) for comparison
+# B also timed as one vmapped pass, against the default passes (a GPU's 256 problems, a CPU's
+# one problem per pass; not in --quick runs)
+ONE_PASS_B = {"gpu": 1024, "cpu": 16}
 
 
 def _targets(n: int) -> tuple[mj.Scene, np.ndarray]:
@@ -87,12 +89,13 @@ def main(argv: Sequence[str] | None = None) -> dict:
         except MemoryError as err:  # the solver's own clear error: record it and stop
             rows.append({"B": b, "error": str(err)})
             break
-    if gpu and any(r.get("B") == ONE_PASS_B for r in rows):  # the same B as one vmapped pass
-        one_pass = dataclasses.replace(config, problems_per_pass=ONE_PASS_B)
+    one_b = ONE_PASS_B.get(jax.default_backend())
+    if not args.quick and any(r.get("B") == one_b for r in rows):  # the same B, one pass
+        one_pass = dataclasses.replace(config, problems_per_pass=one_b)
         try:
-            rows.append(_time_batch(robot, scene, targets[:ONE_PASS_B], one_pass))
+            rows.append(_time_batch(robot, scene, targets[:one_b], one_pass))
         except MemoryError as err:
-            rows.append({"B": ONE_PASS_B, "per_pass": ONE_PASS_B, "error": str(err)})
+            rows.append({"B": one_b, "per_pass": one_b, "error": str(err)})
     rows, refused = [r for r in rows if "error" not in r], [r for r in rows if "error" in r]
     largest = max(rows, key=lambda r: r["B"])
     summary = {"largest_B": largest["B"], "seconds_largest_B": largest["seconds_median"]}
@@ -100,8 +103,8 @@ def main(argv: Sequence[str] | None = None) -> dict:
         summary["refused"] = refused[0]
     summary["problems_per_s_best"] = max(r["problems_per_s"] for r in rows)
     for r in rows:
-        if r["B"] == 1024:
-            summary[f"seconds_B1024_per_pass_{r['per_pass']}"] = r["seconds_median"]
+        if r["B"] == one_b:
+            summary[f"seconds_B{one_b}_per_pass_{r['per_pass']}"] = r["seconds_median"]
     if gpu:
         summary["bandwidth_gbs"] = _bandwidth_gbs()
         summary["matmul_f32_tflops"] = _matmul_tflops()
