@@ -673,8 +673,8 @@ def _run(robot, fld, config, problems: list[_Problem], seed: int, extra_terms):
 # (~16 MB per problem at 64 x 64 proposals). On a CPU one default problem (64 x 64) already
 # keeps the cores busy, and a vmapped pass anneals until its slowest problem stops: on the
 # 2-core CPU, 16 problems of one scene took 7.98 s in passes of one against 9.46 s in one pass
-# (solve_batch-cpu.json), 8 problems of 8 worlds 3.1-4.5 s against 6.1-6.4 s in passes of two
-# or eight (scratch runs; at 16 chains, 1,024 proposals a problem, passes of 4-8 were best).
+# (solve_batch-cpu.json). A budget of proposals rather than "one problem" because a scratch
+# run (not a committed benchmark) found passes of 4-8 faster than passes of one at 16 chains.
 _PROPOSALS_PER_PASS = {"cpu": 2**12}
 _PROPOSALS_PER_PASS_DEFAULT = 2**20
 
