@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import argparse
 import atexit
+import dataclasses
 import datetime
 import functools
 import json
@@ -64,7 +65,7 @@ def quick_solver_config() -> mj.SolverConfig:
         proposals_per_chain=32,
         max_steps=20,
         patience=10,
-        local_steps=0,
+        anneal=dataclasses.replace(mj.SolverConfig().anneal, local_steps=0),
         trajectory_steps=4,
         waypoint_proposals=32,
     )

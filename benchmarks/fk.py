@@ -92,7 +92,7 @@ def pk_fn(robot: mj.Robot) -> Callable[[np.ndarray], Any]:
 def mujoco_fn(robot: mj.Robot) -> Callable[[np.ndarray], np.ndarray]:
     """mj_kinematics per configuration; returns the (n, K, 3) keypoints."""
     m, d = robot.model, mujoco.MjData(robot.model)
-    qpos0, index, sites = robot._qpos0, robot._qpos_index, robot._site_ids
+    qpos0, index, sites = robot.qpos0, robot.qpos_index, robot.site_ids
 
     def fk(q: np.ndarray) -> np.ndarray:
         out = np.empty((len(q), len(sites), 3))

@@ -32,11 +32,11 @@ import numpy as np
 
 import motojax as mj
 from benchmarks import common, throughput
-from motojax import baselines, solver
 from motojax.kernels import costs, fk
 from motojax.kernels import field as field_lib
 from motojax.kernels import pallas_collision as pc
 from motojax.kernels import region as region_lib
+from motojax.solver import objective as solver_objective
 
 ROBOTS = ("stretch", "dual_piper")
 SCENE = throughput.SCENE
@@ -61,7 +61,7 @@ def body_poses(robot: mj.Robot, q: jax.Array) -> tuple[jax.Array, jax.Array]:
     what ``Robot.kinematics`` places the query points with."""
 
     def one(qi):
-        pos, rot = fk.forward(robot._tree, robot._qpos(qi))
+        pos, rot = fk.forward(robot.fk_tree, robot.qpos(qi))
         return jnp.stack(rot), jnp.stack(pos)
 
     lead = q.shape[:-1]
@@ -100,12 +100,11 @@ class Setup:
         voxel = common.QUICK_VOXEL if quick else common.FULL_VOXEL
         self.scene = common.scene(*SCENE, voxel)
         self.problem = mj.DockingProblem(common.procedural(*SCENE).targets[0])
-        self.p, self.static = baselines.solver_problem(
-            self.robot, self.scene, self.problem, self.config
-        )
+        prepared = mj.prepare(self.robot, self.scene, self.problem, self.config)
+        self.p, self.static = prepared.inputs, prepared.static
         self.field = self.scene.field
         self.corners = jax.jit(pc.pack_corners)(self.field)
-        self.segments = self.robot._query_segments
+        self.segments = self.robot.query_segments
 
     def q(self, n: int, seed: int) -> jax.Array:
         return jax.device_put(
@@ -177,9 +176,9 @@ def objective_fn(s: Setup, variant: str | None, cfg: pc.Config) -> Callable:
     robot, static, segments = s.robot, s.static, s.segments
 
     def fn(fld, corners, p, q):
-        ctx = solver._context(robot, fld, p)
+        ctx = solver_objective.context(robot, fld, p)
         if variant is None:
-            return solver._objective(static, p.params)(q, ctx)[0]
+            return solver_objective.objective(static, p.params)(q, ctx)[0]
         w, prm = p.params.weights, p.params
         packed = corners if variant == "corners" else None
 

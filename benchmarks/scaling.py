@@ -7,7 +7,7 @@
 3. solve time per annealing step against proposals per step (num_chains x
    proposals_per_chain, 1024-16384);
 4. solve time against the trajectory length T (8-64 waypoints);
-5. issue 7: a 10,000,000-point scene loaded from a ``.npy`` file, cropped around a target,
+5. a 10,000,000-point scene loaded from a ``.npy`` file, cropped around a target,
    its field built and a docking solve run, in a subprocess whose peak RSS must stay < 8 GB.
 
 Solve sweeps use no local search (``local_steps=0``) and run exactly ``max_steps`` = 20 steps
@@ -19,6 +19,7 @@ program (compile seconds are recorded, not timed).
 
 from __future__ import annotations
 
+import dataclasses
 import json
 import resource
 import subprocess
@@ -186,7 +187,8 @@ def nq_sweep(values: Sequence[int], quick: bool) -> list[dict[str, Any]]:
 
 
 def _sweep_config(**kwargs) -> mj.SolverConfig:
-    base = {"max_steps": SWEEP_STEPS, "patience": SWEEP_STEPS, "local_steps": 0}
+    anneal = dataclasses.replace(mj.SolverConfig().anneal, local_steps=0)
+    base = {"max_steps": SWEEP_STEPS, "patience": SWEEP_STEPS, "anneal": anneal}
     return mj.SolverConfig(**{**base, **kwargs})
 
 
@@ -224,7 +226,7 @@ def solve_sweeps(quick: bool) -> list[dict[str, Any]]:
         return [_solve_row("proposals", cfg, True), _solve_row("trajectory", cfg, True)]
     rows = []
     for c, p in common.progress(PROPOSALS, "scaling: proposals"):
-        cfg = _sweep_config(num_chains=c, proposals_per_chain=p, local_chains=min(8, c))
+        cfg = _sweep_config(num_chains=c, proposals_per_chain=p)
         rows.append(_solve_row("proposals", cfg, False))
     for t in common.progress(TRAJECTORY, "scaling: trajectory"):
         rows.append(_solve_row("trajectory", _sweep_config(trajectory_steps=t), False))

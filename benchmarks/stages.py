@@ -1,4 +1,4 @@
-"""Where a solve's time goes: each stage of the docking program (``solver._dock_one``) compiled
+"""Where a solve's time goes: each stage of the docking program (``motojax.solver.stages``) compiled
 on its own and timed, vmapped over B problems as ``solve_batch`` runs them.
 
 Stages, in the solver's order: ``anneal`` (the annealer on the coarse field, its periodic local
@@ -6,7 +6,7 @@ search included), ``anneal_step`` (one annealing step of num_chains x proposals_
 proposals: the anneal's time at ``max_steps`` 1 and 5, differenced), ``polish`` (the two-step-size
 descent from the best chains), ``repair`` (the verdict on the dense check points, and the
 descent on the criteria), ``trajectory`` (Algorithm 1's waypoints) and ``total`` (the whole
-``_dock_one``, as the solver runs it). The shares are stage time over ``total``.
+``dock_one``, as the solver runs it). The shares are stage time over ``total``.
 
     python -m benchmarks.stages [--quick] [--out DIR]
 
@@ -25,7 +25,7 @@ import numpy as np
 
 from benchmarks import common
 from benchmarks import solve_batch as solve_batch_bench
-from motojax import anneal, solver
+from motojax.solver import batching, build, objective, stages
 
 CPU_SIZES = (1, 8)
 GPU_SIZES = (1024,)
@@ -33,27 +33,29 @@ QUICK_SIZES = (1, 2)
 
 
 def stage_functions(robot, static, fld) -> dict[str, Any]:
-    """Per-problem stage functions, vmapped over (keys, problems[, inputs]) and jitted."""
+    """Per-problem stage functions, vmapped over (keys, problems[, inputs]) and jitted: the
+    solver's own stages, called as ``stages.dock_one`` calls them."""
 
     def annealer(cfg):
         def run(k, p):
-            _, coarse_fn = solver._objectives(robot, static, fld, p)
-            x0 = jnp.clip(p.start, p.lower, p.upper)
-            return anneal.run_fn(k, coarse_fn, p.lower, p.upper, cfg, x0=x0)
+            _, coarse_fn = objective.scorers(robot, static, fld, p)
+            coarse_fld = objective.coarse(fld, static.coarsen)
+            cfg_static = dataclasses.replace(static, anneal=cfg)
+            return stages.anneal(robot, cfg_static, k, coarse_fn, coarse_fld, p)
 
         return run
 
     def polish(p, res):
-        return solver._polish(solver._objectives(robot, static, fld, p)[0], res, p, static)[0]
+        return stages.polish(objective.scorers(robot, static, fld, p)[0], res, p, static)[0]
 
     def repair(p, q):
-        return solver._repair(robot, static, fld, p, q)[0]
+        return stages.repair(robot, static, fld, p, q)[0]
 
     def trajectory(k, p, q):
-        return solver._trajectory(robot, static, k, fld, p, q)[0]
+        return stages.trajectory(robot, static, k, fld, p, q)[0]
 
     def total(k, p):
-        return solver._dock_one(robot, static, k, fld, p)
+        return stages.dock_one(robot, static, k, fld, p)
 
     steps = {
         f"anneal_{n}": annealer(dataclasses.replace(static.anneal, max_steps=n, patience=10**6))
@@ -66,14 +68,14 @@ def stage_functions(robot, static, fld) -> dict[str, Any]:
 
 def measure(robot, config, scene, targets, repeats: int) -> list[dict[str, Any]]:
     """One row per stage for these B problems."""
-    static = solver._static(robot, config, None)
+    static = build.static_settings(robot, config, None)
     voxel = float(scene.field.voxel_size)
-    static = dataclasses.replace(static, coarsen=solver.coarsen_factor(voxel))
-    fld = solver._as_default_float(scene.field)
+    static = dataclasses.replace(static, voxel=voxel, coarsen=objective.coarsen_factor(voxel))
+    fld = batching.as_default_float(scene.field)
     problems = [
-        solver._problem(robot, config, t, robot.home(), 0, None, fld=scene.field) for t in targets
+        build.inputs(robot, config, t, robot.home(), 0, None, fld=scene.field) for t in targets
     ]
-    p = jax.device_put(solver._as_default_float(solver._stack(problems)))
+    p = jax.device_put(batching.as_default_float(build.stack(problems)))
     keys = jax.vmap(jax.random.key)(jnp.arange(len(targets), dtype=jnp.uint32))
     fns = stage_functions(robot, static, fld)
     res = fns["anneal"](keys, p)

@@ -8,10 +8,8 @@ orchestration (state, loop, stopping) lives in ``motojax.anneal``.
 Proposals are drawn in box units: a visit of 1 moves a coordinate by its whole bound range.
 That makes one temperature schedule behave the same whatever the units of each coordinate
 (metres for the base, radians for yaw and joints) and whatever the size of the search window;
-SciPy's raw-unit visits are relatively wider on a small box than on a large one. Measured
-against raw units (20 seeds, tests' budget): the same on six of the seven benchmarks, and
-13/20 against 17/20 on Eggholder, whose box is 1024 wide, so raw visits narrow relative to the
-box sooner there; a lower ``initial_temp`` has that effect in box units.
+SciPy's raw-unit visits are relatively wider on a small box than on a large one; a lower
+``initial_temp`` narrows visits sooner in box units.
 """
 
 from __future__ import annotations
@@ -90,7 +88,7 @@ def propose(
     (cycling through the coordinates from a random offset per chain), like the two halves of
     SciPy's strategy chain, but all drawn at once from the chain's current point. Visits past
     ``TAIL_LIMIT`` (or non-finite) land on a uniform point. Two random draws in all: on a CPU
-    every draw adds 0.2-1 s of compile time (measured), so they are shared.
+    every draw adds compile time, so they are shared.
     """
     c, d = u.shape
     k_visit, k_unif = jax.random.split(key)

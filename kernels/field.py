@@ -30,10 +30,9 @@ class Field(NamedTuple):
 def sample(field: Field, p_world: jnp.ndarray) -> jnp.ndarray:
     """Trilinear distance at points ``p_world`` (..., 3) -> (...,), in metres.
 
-    Eight scalar gathers from the flattened grid at a base index plus constant corner offsets.
-    Measured on a 2-core CPU (128 coherent points per candidate): 640k candidates/s, against 98k/s
-    for one gather of an (..., 8) index array and 1.1M/s for a single nearest-voxel read; XLA's
-    CPU gather is fast for scalar rows and slow for multi-element index batches.
+    Eight scalar gathers from the flattened grid at a base index plus constant corner offsets:
+    XLA's CPU gather is fast for scalar rows and slow for multi-element index batches (see
+    benchmarks/results/throughput-cpu.json).
     Outside the grid the result is ``field.far``.
     """
     nx, ny, nz = field.values.shape

@@ -39,8 +39,8 @@ def sample(region: RegionField, p_xy: jax.Array) -> jax.Array:
     """Bilinear distance outside the region at world points ``p_xy`` (..., 2) -> (...,), metres.
 
     Four scalar gathers from the flattened grid at a base index plus constant corner offsets (on
-    XLA's CPU a scalar gather per corner is much faster than one gather of an (..., 4) index
-    array, as ``kernels.field.sample`` measured). Outside the span of cell centres: ``far``.
+    XLA's CPU a scalar gather per corner is faster than one gather of an (..., 4) index
+    array, as in ``kernels.field.sample``). Outside the span of cell centres: ``far``.
     """
     nx, ny = region.values.shape
     u = (p_xy - region.origin) / region.cell_size  # (..., 2) in cell units

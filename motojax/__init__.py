@@ -5,24 +5,40 @@ the arm keypoint touches the target keypoint, the robot clears the scene, keeps 
 moves smoothly from where it starts.
 """
 
-from motojax import _cache, costs, keypoints, scenes  # noqa: F401 (_cache: on import)
+from motojax import _cache  # noqa: F401 (on import: JAX's persistent cache)
+from motojax import anneal, costs, keypoints, region, scenes
+from motojax.anneal import AnnealConfig
 from motojax.problem import DockingProblem, DockingResult, SolverConfig
 from motojax.robot import Robot, load_robot
 from motojax.scene import Scene
-from motojax.solver import evaluate, solve, solve_batch, solve_sequence
+from motojax.solver import (
+    Prepared,
+    evaluate,
+    prepare,
+    solve,
+    solve_batch,
+    solve_sequence,
+    verify,
+)
 
 __all__ = [
+    "AnnealConfig",
     "DockingProblem",
     "DockingResult",
+    "Prepared",
     "Robot",
     "Scene",
     "SolverConfig",
+    "anneal",
     "costs",
     "evaluate",
     "keypoints",
     "load_robot",
+    "prepare",
+    "region",
     "scenes",
     "solve",
     "solve_batch",
     "solve_sequence",
+    "verify",
 ]

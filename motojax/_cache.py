@@ -170,9 +170,12 @@ def robot_fingerprint(robot) -> str:
 _HOST_ONLY = {
     "__init__.py",
     "_cache.py",
+    "_progress.py",
     "baselines.py",
     "cli.py",
     "keypoints.py",
+    "pipeline.py",
+    "report.py",
     "scenes.py",
     "viz.py",
 }
@@ -185,7 +188,7 @@ def source_digest() -> str:
     import motojax.kernels
 
     here = Path(__file__).resolve().parent
-    files = [p for p in here.glob("*.py") if p.name not in _HOST_ONLY]
+    files = [p for p in here.rglob("*.py") if p.name not in _HOST_ONLY]
     files += Path(motojax.kernels.__file__).resolve().parent.glob("*.py")
     return digest([(p.parent.name + "/" + p.name, p.read_bytes()) for p in sorted(set(files))])
 

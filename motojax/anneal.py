@@ -20,7 +20,6 @@ does not recompile. NaN costs count as +inf.
 from __future__ import annotations
 
 import dataclasses
-import math
 from collections.abc import Callable
 from functools import partial
 from typing import Any, NamedTuple
@@ -28,27 +27,10 @@ from typing import Any, NamedTuple
 import jax
 import jax.numpy as jnp
 
+from motojax import _validate as V
 from motojax.kernels import anneal as K
 
 Objective = Callable[..., jax.Array]
-
-
-def _positive_int(name: str, value: Any) -> None:
-    if isinstance(value, bool) or not isinstance(value, int) or value < 1:
-        raise ValueError(f"{name} must be a positive int, got {value!r}")
-
-
-def _count(name: str, value: Any, most: int | None = None) -> None:
-    if isinstance(value, bool) or not isinstance(value, int) or value < 0:
-        raise ValueError(f"{name} must be a non-negative int, got {value!r}")
-    if most is not None and value > most:
-        raise ValueError(f"{name} must be <= {most} (num_chains), got {value!r}")
-
-
-def _real(name: str, value: Any) -> float:
-    if isinstance(value, bool) or not isinstance(value, int | float) or not math.isfinite(value):
-        raise ValueError(f"{name} must be a finite float, got {value!r}")
-    return float(value)
 
 
 @dataclasses.dataclass(frozen=True)
@@ -60,13 +42,16 @@ class AnnealConfig:
         coordinate, the second half one coordinate each (SciPy's two kinds of visit).
     max_steps: annealing steps at most.
     patience: stop once the best cost has not improved by more than ``tol`` for this many steps.
+    hard_patience: with a ``satisfied`` predicate given to ``run``, the patience that applies
+        while the best point does not satisfy it (None: ``patience`` either way), so that the
+        budget is spent on the hard problems only.
     tol: absolute improvement of the best cost that resets the patience counter.
     visit: q_v of the Tsallis visiting distribution, in (1, 3); heavier tails when larger.
     accept: q_a of the generalised acceptance, < 1; lower accepts fewer uphill moves.
     initial_temp: T0 of the visiting temperature schedule. Visits are in box units: from
         T0 = 5230 the median visit is ~1e11 box widths at the first step, ~100 after 200
         steps, ~2 after 500 and ~0.1 after 1000, so a short run resamples coordinates
-        uniformly (which measured best on the benchmarks); a lower T0 narrows visits sooner.
+        uniformly; a lower T0 narrows visits sooner.
     restart_temp_ratio: re-anneal (restart the schedule, chains back to the best point) when
         the temperature falls below this fraction of T0, in (0, 1).
     local_every: refine with L-BFGS after every this many steps, and when the run stops.
@@ -83,6 +68,7 @@ class AnnealConfig:
     proposals_per_chain: int = 64
     max_steps: int = 1000
     patience: int = 200
+    hard_patience: int | None = None
     tol: float = 1e-6
     visit: float = 2.62
     accept: float = -5.0
@@ -95,26 +81,29 @@ class AnnealConfig:
     local_method: str = "lbfgs"
 
     def __post_init__(self):
-        for name in ("num_chains", "proposals_per_chain", "max_steps", "patience", "local_every"):
-            _positive_int(name, getattr(self, name))
-        _count("local_steps", self.local_steps)
-        _count("local_chains", self.local_chains, self.num_chains)
-        if _real("tol", self.tol) < 0.0:
-            raise ValueError(f"tol must be >= 0, got {self.tol!r}")
-        if not 1.0 < _real("visit", self.visit) < 3.0:
-            raise ValueError(f"visit must be in (1, 3), got {self.visit!r}")
-        if _real("accept", self.accept) >= 1.0:
-            raise ValueError(f"accept must be < 1, got {self.accept!r}")
-        if _real("initial_temp", self.initial_temp) <= 0.0:
-            raise ValueError(f"initial_temp must be > 0, got {self.initial_temp!r}")
-        if not 0.0 < _real("restart_temp_ratio", self.restart_temp_ratio) < 1.0:
+        counts = {"num_chains": 1, "proposals_per_chain": 1, "max_steps": 1, "patience": 1}
+        counts |= {"local_every": 1, "local_steps": 0, "local_chains": 0}
+        if self.hard_patience is not None:
+            counts["hard_patience"] = 1
+        for name, minimum in counts.items():
+            object.__setattr__(self, name, V.count(name, getattr(self, name), minimum))
+        if self.local_chains > self.num_chains:
             raise ValueError(
-                f"restart_temp_ratio must be in (0, 1), got {self.restart_temp_ratio!r}"
+                f"local_chains must be <= num_chains ({self.num_chains}), got {self.local_chains}"
             )
-        if _real("local_lr", self.local_lr) <= 0.0:
-            raise ValueError(f"local_lr must be > 0, got {self.local_lr!r}")
-        if self.local_method not in ("lbfgs", "adam"):
-            raise ValueError(f"local_method must be 'lbfgs' or 'adam', got {self.local_method!r}")
+        reals = {
+            "tol": V.positive("tol", self.tol, allow_zero=True),
+            "visit": V.between("visit", self.visit, 1.0, 3.0),
+            "accept": V.finite("accept", self.accept),
+            "initial_temp": V.positive("initial_temp", self.initial_temp),
+            "restart_temp_ratio": V.between("restart_temp_ratio", self.restart_temp_ratio, 0, 1),
+            "local_lr": V.positive("local_lr", self.local_lr),
+        }
+        if reals["accept"] >= 1.0:
+            raise ValueError(f"accept must be < 1, got {self.accept!r}")
+        for name, value in reals.items():
+            object.__setattr__(self, name, value)
+        V.choice("local_method", self.local_method, ("lbfgs", "adam"))
 
     @property
     def evaluations_per_step(self) -> int:
@@ -156,7 +145,7 @@ class Result(NamedTuple):
 
     x: (d,) best point found. f: () its cost. steps: () annealing steps run.
     evaluations: () objective values computed. gradients: () gradient evaluations.
-    restarts: () re-annealings. converged: () True when stopped by ``patience``, False when
+    restarts: () re-annealings. converged: () True when stopped by patience before
     ``max_steps`` ran out. chains_x: (C, d) and chains_f: (C,) where each chain ended (other
     local optima: a caller can offer them as alternatives).
     """
@@ -260,15 +249,14 @@ def _anneal(key, state, objective, lower, upper, config) -> State:
     k_prop, k_acc = jax.random.split(key)
     t0, qv = config.initial_temp, config.visit
     restart = K.temperature(state.anneal_step, t0, qv) < config.restart_temp_ratio * t0
-    # Re-annealing sends every chain back to the best point (measured better than SciPy's
-    # random restart: on Rastrigin-10D 14/20 against 9/20 with a restart every ~25 steps);
-    # at T0 the chains spread out again at once, visits then being wider than the box.
+    # Re-annealing sends every chain back to the best point (better than SciPy's random
+    # restart on the multimodal tests of tests/test_anneal.py); at T0 the chains spread out
+    # again at once, visits then being wider than the box.
     t = jnp.where(restart, 0, state.anneal_step)
     x_cur = jnp.where(restart, state.best_x, state.x)
     f_cur = jnp.where(restart, state.best_f, state.f)
     temp = K.temperature(t, t0, qv)
-    # Half full-vector, half single-coordinate visits, as in SciPy's chain. Of 1/4, 1/2 and
-    # 3/4 full, 1/2 measured best: Rastrigin-10D 20, 20, 9 of 20; Eggholder 11, 13, 13.
+    # Half full-vector, half single-coordinate visits, as in SciPy's chain.
     num = config.proposals_per_chain
     u = K.propose(k_prop, _to_box(x_cur, lower, upper), temp, qv, num // 2, num)
     x_prop = _from_box(u, lower, upper)  # (C, P, d)
@@ -371,8 +359,14 @@ def step(
     )
 
 
-def _done(state: State, config: AnnealConfig) -> jax.Array:
-    return (state.step >= config.max_steps) | (state.stall >= config.patience)
+def _done(state: State, config: AnnealConfig, satisfied=None) -> jax.Array:
+    """Whether the run stops: ``max_steps`` spent, or no improvement for ``patience`` steps
+    (``hard_patience`` while ``satisfied(best_x)`` is False, when both are given)."""
+    stalled = state.stall >= config.patience
+    if satisfied is not None and config.hard_patience is not None:
+        hard = state.stall >= config.hard_patience
+        stalled = (stalled & satisfied(state.best_x)) | hard
+    return (state.step >= config.max_steps) | stalled
 
 
 def run_fn(
@@ -384,6 +378,7 @@ def run_fn(
     *,
     args: Any = None,
     x0: jax.Array | None = None,
+    satisfied: Callable[[jax.Array], jax.Array] | None = None,
 ) -> Result:
     """Anneal until ``max_steps`` or ``patience`` (un-jitted body of ``run``; jit or vmap it).
 
@@ -392,6 +387,8 @@ def run_fn(
     the stop, so no step after it is computed (under ``vmap`` the batch runs until its last
     member stops, the others masked). The run always ends with a refinement.
     lower, upper: (d,) box bounds. x0: optional warm start(s), see ``init``.
+    satisfied: optional ``x (d,) -> bool``: whether a best point is good enough to stop at
+    ``patience``; otherwise ``config.hard_patience`` applies (see ``AnnealConfig``).
     """
     lower, upper = _bounds(lower, upper)
     objective = _bind(fn, args)
@@ -405,7 +402,7 @@ def run_fn(
         first = s.step
 
         def going(s: State) -> jax.Array:
-            return (s.step < first + config.local_every) & ~_done(s, config)
+            return (s.step < first + config.local_every) & ~_done(s, config, satisfied)
 
         def anneal_step(s: State) -> State:
             return _anneal(keys[s.step - first], s, objective, lower, upper, config)
@@ -413,7 +410,10 @@ def run_fn(
         s = jax.lax.while_loop(going, anneal_step, s)
         return k, _refine(s, objective, lower, upper, config)
 
-    _, state = jax.lax.while_loop(lambda c: ~_done(c[1], config), epoch, (k_loop, state))
+    def going(carry: tuple[jax.Array, State]) -> jax.Array:
+        return ~_done(carry[1], config, satisfied)
+
+    _, state = jax.lax.while_loop(going, epoch, (k_loop, state))
     return Result(
         x=state.best_x,
         f=state.best_f,
@@ -421,13 +421,13 @@ def run_fn(
         evaluations=state.evaluations,
         gradients=state.gradients,
         restarts=state.restarts,
-        converged=state.stall >= config.patience,
+        converged=state.step < config.max_steps,
         chains_x=state.x,
         chains_f=state.f,
     )
 
 
-run = jax.jit(run_fn, static_argnames=("fn", "config"))
+run = jax.jit(run_fn, static_argnames=("fn", "config", "satisfied"))
 run.__doc__ = """Compiled ``run_fn``: ``run(key, fn, lower, upper, config, *, args, x0) -> Result``.
 
 ``fn`` and ``config`` are static; everything else is traced, so new bounds, data (``args``) or

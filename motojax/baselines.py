@@ -7,8 +7,7 @@ the same objective over the same search box, one candidate per objective call.
 nearest collision-free base pose at a fixed standoff distance from the target, arm side facing
 it, then pick the best arm configuration from there with the base fixed.
 
-Both return a ``DockingResult`` through ``solver.verify``: the same reach, clearance (dense check
-points) and margin criteria as ``mj.solve``.
+Both return a ``DockingResult`` through ``mj.verify``: the same criteria as ``mj.solve``.
 """
 
 from __future__ import annotations
@@ -44,15 +43,6 @@ _ARM_ROUNDS = 5  # one uniform round, then rounds around the best with a shrinki
 # ---------------------------------------------------------------------- the objective
 
 
-def solver_problem(
-    robot: Robot, scene: Scene, problem: DockingProblem, config: SolverConfig
-) -> tuple[solver._Problem, solver._Static]:
-    """The solver's traced problem (on device) and static settings for ``problem``: the one
-    place the baselines and benchmarks reach into ``motojax.solver``'s private API."""
-    p, _ = solver._single_problem(robot, scene, config, problem)
-    return jax.device_put(p), solver._static(robot, config, None)
-
-
 def batched_objective(
     robot: Robot,
     scene: Scene,
@@ -60,14 +50,9 @@ def batched_objective(
     config: SolverConfig,
     device: jax.Device | None = None,
 ) -> Callable[[jax.Array], tuple[jax.Array, dict]]:
-    """``q`` (..., dof) -> (total (...), terms): the solver's compiled objective (the same
-    program ``mj.evaluate`` runs) with the problem put on device once (on ``device`` when
-    given: the computation then follows it)."""
-    p, static = solver_problem(robot, scene, problem, config)
-    fld = scene.field
-    if device is not None:
-        fld, p = jax.device_put((fld, p), device)
-    return partial(solver._evaluate_many, robot, static, fld, p)
+    """``q`` (..., dof) -> (total (...), terms): the solver's compiled objective
+    (``mj.prepare``) with the problem put on device once (on ``device`` when given)."""
+    return solver.prepare(robot, scene, problem, config, device=device).objective
 
 
 def single_objective(
@@ -76,10 +61,9 @@ def single_objective(
     """The solver's objective for one candidate ``x`` (dof,) -> float, and the seconds of the
     warm-up call (the compile, when this shape is new).
 
-    One jitted call with the field and problem already on device: ~75 us a call on a 2-core
-    CPU with synchronous CPU dispatch (``jax_cpu_enable_async_dispatch=False``, which the
-    benchmarks set), ~100 us without, against ~270 us for ``mj.evaluate``, which rebuilds and
-    transfers the problem on every call.
+    One jitted call with the field and problem already on device (``mj.evaluate`` rebuilds and
+    transfers the problem on every call); the benchmarks set synchronous CPU dispatch
+    (``jax_cpu_enable_async_dispatch=False``), which shortens each call.
     """
     fn = batched_objective(robot, scene, problem, config)
     x0 = robot.home()
@@ -108,7 +92,7 @@ def scipy_dual_annealing(
     maxiter: int = 1000,
     fd_step: float | None = FD_STEP,
 ) -> DockingResult:
-    """SciPy ``dual_annealing`` on the motojax objective over ``solver.search_box``.
+    """SciPy ``dual_annealing`` on the motojax objective over the solver's search box.
 
     SciPy's defaults (visit 2.62, accept -5, initial_temp 5230, restart ratio 2e-5, L-BFGS-B
     local search with at most max(6 dof, 100) iterations and finite-difference gradients),
@@ -232,7 +216,7 @@ def naive_standoff(
 
     Base positions on the circle of radius ``standoff`` (default (r_min + r_max) / 2) around
     the target, yawed so the arm side faces it (``arm_direction``), are tried nearest to the
-    start first; the first whose robot, arm at home, clears the scene by ``eps0`` (dense check
+    start first; the first whose robot, arm at home, clears the scene by ``min_clearance`` (check
     points, ``scene.distance``) is taken (the clearest one when none does). The arm joints are
     then the best of a batched random search of the objective with the base fixed. With several
     arms and ``problem.arm=None`` each arm is tried and the best feasible answer kept. A
@@ -256,7 +240,7 @@ def _naive_for_arm(robot, scene, problem, config, standoff, arm, seed) -> Dockin
     start = solver.check_start(robot, problem.start)
     poses = standoff_poses(robot, target, standoff, start[:2].astype(np.float64))
     clear = base_clearance(robot, scene, poses)
-    ok = np.flatnonzero(clear >= config.eps0)
+    ok = np.flatnonzero(clear >= config.min_clearance)
     pick = int(ok[0]) if len(ok) else int(np.argmax(clear))
     arm_problem = dataclasses.replace(problem, arm=arm)
     q, evals = _arm_search(robot, scene, arm_problem, config, poses[pick], rng)

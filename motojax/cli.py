@@ -4,8 +4,10 @@
     motojax solve room.ply --target 0.8,1.2,0.75 --plot result.png
     motojax bench --quick
 
-Bad arguments end with one line ``motojax: error: <message>`` on stderr and exit status 2 (add
-``--debug`` for the traceback); they are caught before anything compiles. The first run
+Exit status: 0 docked (feasible), 1 solved but infeasible (the reason is printed) or an
+unexpected failure, 2 a bad argument or input. Bad arguments end with one line ``motojax:
+error: <message>`` on stderr (add ``--debug`` for the traceback); they are caught before
+anything compiles. Progress lines go to stderr (``--quiet`` turns them off). The first run
 compiles the docking program (about a minute on a CPU); later runs load it, the scene's
 distance field and the robot from motojax's cache (see ``motojax._cache``) in seconds.
 """
@@ -20,20 +22,24 @@ import math
 import os
 import subprocess
 import sys
-import threading
-import time
 from pathlib import Path
 from typing import Any, NoReturn
 
+import mujoco
+import numpy as np
+
 import motojax as mj
 from motojax import _cache, solver
+from motojax._progress import progress
 
 log = logging.getLogger("motojax")
 
 ROBOTS = ("stretch", "dual_piper")
 DEMO_SCENE = "kitchen"
 DEMO_TARGETS = ("fridge_handle_low", "counter_bottle2_side")  # preferred, in order
+DEMO_SCENE_FILE = "scene.npy"  # readable without open3d
 COMPILE_NOTE = "solving (a first run compiles the solver, ~1 min on a CPU; later ones load it)"
+EXIT_CODES = "exit status: 0 feasible, 1 solved but infeasible (reason printed), 2 bad input"
 _VALUE_OPTIONS = ("--target", "--start")  # options whose values may start with "-"
 
 
@@ -62,6 +68,7 @@ def build_parser() -> argparse.ArgumentParser:
     )
     parser.add_argument("--debug", action="store_true", help="show tracebacks on errors")
     parser.add_argument("-v", "--verbose", action="store_true", help="log progress details")
+    parser.add_argument("-q", "--quiet", action="store_true", help="no progress lines on stderr")
     sub = parser.add_subparsers(dest="command", metavar="{demo,solve,bench}")
     _add_demo(sub)
     _add_solve(sub)
@@ -73,19 +80,40 @@ def _common(p: argparse.ArgumentParser) -> None:
     # SUPPRESS keeps the values given before the subcommand (``motojax --debug solve ...``)
     p.add_argument("--debug", action="store_true", default=argparse.SUPPRESS, help="tracebacks")
     p.add_argument("-v", "--verbose", action="store_true", default=argparse.SUPPRESS)
+    p.add_argument(
+        "-q", "--quiet", action="store_true", default=argparse.SUPPRESS, help="no progress lines"
+    )
+
+
+class _DemoHelp(argparse.HelpFormatter):
+    """Fills ``{targets}`` and ``{default_target}`` in help texts when help is printed (the
+    kitchen is generated only then, not on every start)."""
+
+    def _get_help_string(self, action) -> str:
+        text = action.help or ""
+        if "{targets}" in text:
+            names = mj.scenes.generate(DEMO_SCENE, 0).target_names
+            text = text.format(targets=", ".join(names), default_target=_default_target(names))
+        return text
 
 
 def _add_demo(sub) -> None:
     p = sub.add_parser(
         "demo",
+        formatter_class=_DemoHelp,
         help="dock in a procedural kitchen (no files needed)",
         description="Build the procedural kitchen scene, dock the robot at one of its targets, "
-        "print a summary and write result.json and docking.png.",
+        f"print a summary and write {DEMO_SCENE_FILE} (the scene's points, for 'motojax solve'), "
+        "result.json and docking.png.",
     )
     p.add_argument("--robot", choices=ROBOTS, default="stretch", help="built-in robot")
     p.add_argument("--out", default="motojax-demo", help="output folder (default: %(default)s)")
     p.add_argument("--seed", type=_seed, default=0, help="solver seed (default: 0)")
-    p.add_argument("--target", help="kitchen target name (default: the first feasible demo one)")
+    p.add_argument(
+        "--target",
+        metavar="NAME",
+        help="kitchen target, one of: {targets} (default: {default_target})",
+    )
     _common(p)
     p.set_defaults(func=run_demo)
 
@@ -96,6 +124,7 @@ def _add_solve(sub) -> None:
         help="dock in a scene file",
         description="Dock the robot at TARGET in a scene file (.ply .pcd .xyz .npy .obj .stl "
         ".glb; metres, z up, floor at z = 0) and write the result as JSON.",
+        epilog=f"{EXIT_CODES}.",
     )
     p.add_argument("scene", metavar="SCENE", help="scene file")
     p.add_argument("--target", required=True, metavar="X,Y,Z", help="target keypoint (m)")
@@ -173,47 +202,14 @@ def _join_negative_values(argv: list[str]) -> list[str]:
 # ---------------------------------------------------------------------- progress and output
 
 
-class Status:
-    """A status line on stderr while something runs: the message, then the elapsed seconds
-    (refreshed every second on a terminal), then ``done`` with the time taken."""
-
-    def __init__(self, message: str, stream: Any = None):
-        self.message = message
-        self.stream = stream or sys.stderr
-        self._stop = threading.Event()
-        self._thread: threading.Thread | None = None
-
-    def __enter__(self) -> Status:
-        self.t0 = time.perf_counter()
-        self.stream.write(f"{self.message}...")
-        self.stream.flush()
-        if self.stream.isatty():
-            self._thread = threading.Thread(target=self._tick, daemon=True)
-            self._thread.start()
-        return self
-
-    def _tick(self) -> None:
-        while not self._stop.wait(1.0):
-            self.stream.write(f"\r{self.message}... {time.perf_counter() - self.t0:.0f} s")
-            self.stream.flush()
-
-    def __exit__(self, kind, value, tb) -> None:
-        self._stop.set()
-        if self._thread is not None:
-            self._thread.join()
-        outcome = "done" if kind is None else "failed"
-        seconds = time.perf_counter() - self.t0
-        prefix = f"\r{self.message}..." if self._thread is not None else ""
-        self.stream.write(f"{prefix} {outcome} ({seconds:.2f} s)\n")
-        self.stream.flush()
-
-
-def summary_table(robot, result, config, target_name: str | None = None) -> str:
-    """The docking result as an aligned two-column text table."""
+def summary_table(
+    robot, result, config, target_name: str | None = None, region: str | None = None
+) -> str:
+    """The docking result as an aligned two-column text table (angles in degrees, labelled);
+    ``region``: the base-region row (default: from ``result.report``)."""
     r_min, r_max = config.margin_bounds(robot)
     stats = result.stats
     x, y, yaw = result.base
-    joints = zip(robot.arm_joint_names, result.arm, strict=True)
     note = stats.get("trajectory_note") or "every waypoint clear"
     terms = ", ".join(f"{k} {v:.3g}" for k, v in result.terms.items())
     target = ", ".join(f"{v:.3f}" for v in result.target)
@@ -221,13 +217,13 @@ def summary_table(robot, result, config, target_name: str | None = None) -> str:
         ("robot", f"{robot.name} (arm: {result.arm_name})"),
         ("target", f"{target_name + '  ' if target_name else ''}({target}) m"),
         ("feasible", "yes" if result.feasible else f"NO: {result.reason}"),
-        ("base x, y, yaw", f"{x:.3f} m, {y:.3f} m, {math.degrees(yaw):.1f} deg"),
-        ("arm joints", "  ".join(f"{n} {v:.3f}" for n, v in joints)),
+        ("base x, y, yaw", f"x {x:.3f} m, y {y:.3f} m, yaw {math.degrees(yaw):.1f} deg"),
+        ("arm joints", joints_text(robot, robot.arm_joint_names, result.arm)),
         ("reach error", f"{result.reach_error * 100:.2f} cm (tol {config.reach_tol * 100:.1f} cm)"),
         ("clearance", f"{result.clearance * 100:.2f} cm (eps0 {config.eps0 * 100:.1f} cm)"),
         ("closest geom", str(stats.get("closest_geom", "?"))),
         ("margin radius", f"{result.radius:.3f} m (r_min..r_max {r_min:.2f}..{r_max:.2f} m)"),
-        ("base region", _region_row(result)),
+        ("base region", region or _region_row(result)),
         ("alternatives", _alternatives_row(result)),
         ("trajectory", f"{len(result.trajectory)} waypoints, {note}"),
         ("cost", f"{result.cost:.4f} ({terms})"),
@@ -238,17 +234,62 @@ def summary_table(robot, result, config, target_name: str | None = None) -> str:
     return "\n".join(f"{k:<{width}}  {v}" for k, v in rows)
 
 
+def joints_text(robot, names, values) -> str:
+    """``joint_lift 0.779 m  joint_wrist_yaw 78.8 deg``: slide joints in metres, hinge joints
+    in degrees (the arrays stay in radians)."""
+    model = robot.model
+    parts = []
+    for name, value in zip(names, values, strict=True):
+        if int(model.jnt_type[model.joint(name).id]) == int(mujoco.mjtJoint.mjJNT_SLIDE):
+            parts.append(f"{name} {value:.3f} m")
+        else:
+            parts.append(f"{name} {math.degrees(value):.1f} deg")
+    return "  ".join(parts)
+
+
 def _compile_row(stats: dict) -> str:
     """How the docking program was obtained: compiled now, loaded from the cache, or reused."""
     how = {"compiled": "compiled", "loaded": "loaded from the cache", "memory": "compiled before"}
     return f"{stats['compile_seconds']:.1f} s ({how[stats['program']]})"
 
 
-def _region_row(result) -> str:
+def _region_row(result, applied: bool = True, why: str = "") -> str:
+    """The base-region verdict; ``applied`` False: no region constrained the base."""
     row = result.report.get("base_region", {})
+    if not applied:
+        return f"none applied ({why})" if why else "none applied"
     if not row:
         return "not checked"
     return "inside" if row["ok"] else f"{row['value'] * 100:.1f} cm outside"
+
+
+def region_line(scene, problem, result) -> str:
+    """The base-region row for ``result`` of ``problem`` in ``scene``: whether a region applied
+    (an explicit one, else the scanned floor when it is large enough) and, when none did, how
+    far the base stands outside the scanned area."""
+    applied = result.report.get("base_region", {}).get("applied")
+    if applied is None:
+        applied = solver.resolve_region(scene, problem.base_region) is not None
+    if applied:
+        return _region_row(result)
+    if problem.base_region == "anywhere":
+        why = "base_region='anywhere'"
+    elif len(scene.floor_points) == 0:
+        why = "the scan has no floor points"
+    else:
+        why = f"the scan has too little floor: {len(scene.floor_points):,} floor points"
+    away = outside_scan(scene, result.base)
+    where = f"; base {away:.2f} m outside the scanned area" if away > 0.05 else ""
+    return f"none applied ({why}){where}"
+
+
+def outside_scan(scene, base) -> float:
+    """Horizontal distance (m) from ``base`` (x, y, ...) to the xy bounding box of the scene's
+    points and floor points (0 inside)."""
+    xy = np.concatenate([scene.points[:, :2], scene.floor_points[:, :2]], axis=0)
+    lo, hi = xy.min(axis=0), xy.max(axis=0)
+    gap = np.maximum(np.maximum(lo - base[:2], base[:2] - hi), 0.0)
+    return float(np.hypot(*gap))
 
 
 def _alternatives_row(result) -> str:
@@ -283,23 +324,41 @@ def _viz():
     return viz
 
 
-def _solve(robot, scene, problem, config, seed: int):
-    """mj.solve with a status line; the compile note shows in a process that has no program."""
+def _solve(robot, scene, problem, config, seed: int, verbose: bool = True):
+    """mj.solve with a progress line; the compile note shows in a process that has no program."""
     fresh = solver.compile_count(robot) == 0
-    with Status(COMPILE_NOTE if fresh else "solving"):
+    with progress(COMPILE_NOTE if fresh else "solving", verbose):
         return mj.solve(robot, scene, problem, config=config, seed=seed)
+
+
+def _verbose(args: argparse.Namespace) -> bool:
+    return not getattr(args, "quiet", False)
 
 
 # ---------------------------------------------------------------------- commands
 
 
 def run_demo(args: argparse.Namespace) -> int:
-    """``motojax demo``: the procedural kitchen, one target, a summary, result.json and a plot."""
-    with Status(f"loading {args.robot}"):
+    """``motojax demo``: the procedural kitchen, one target, a summary, the scene, result.json
+    and a plot, then the ``motojax solve`` command that solves it again from the scene file."""
+    verbose = _verbose(args)
+    with progress(f"loading {args.robot}", verbose):
         robot = _cache.cached_robot(args.robot)
-    demo(robot, args.out, seed=args.seed, target=args.target, show=_say)
-    _say(f"wrote {Path(args.out) / 'result.json'} and {Path(args.out) / 'docking.png'}")
+    folder = Path(args.out)
+    result, _ = demo(robot, folder, seed=args.seed, target=args.target, show=_say, verbose=verbose)
+    files = ", ".join(str(folder / f) for f in (DEMO_SCENE_FILE, "result.json", "docking.png"))
+    _say(f"wrote {files}")
+    command = solve_command(folder, robot, result, args.seed)
+    _say(f"solve it again from the scene file:\n  {command}")
     return 0
+
+
+def solve_command(folder: Path, robot: mj.Robot, result: mj.DockingResult, seed: int) -> str:
+    """The ``motojax solve`` command line that re-solves the demo from its scene file."""
+    target = ",".join(np.format_float_positional(float(v), precision=6) for v in result.target)
+    out = folder / "solve.json"
+    scene = folder / DEMO_SCENE_FILE
+    return f"motojax solve {scene} --target={target} --robot {robot.name} --seed {seed} --out {out}"
 
 
 def demo(
@@ -308,26 +367,34 @@ def demo(
     seed: int = 0,
     target: str | None = None,
     show=None,
+    verbose: bool = True,
 ) -> tuple[mj.DockingResult, str]:
-    """Dock ``robot`` at a target of the procedural kitchen (seed 0); write ``result.json`` and
-    ``docking.png`` to the folder ``out``. Returns the result and its summary table, which
-    ``show(table)`` (if given) receives first, before the files are written."""
-    with Status(f"building the procedural {DEMO_SCENE} scene"):
+    """Dock ``robot`` at a target of the procedural kitchen (seed 0); write ``scene.npy`` (its
+    (N, 3) points), ``result.json`` and ``docking.png`` to the folder ``out``. Returns the result
+    and its summary table, which ``show(table)`` (if given) receives first, before the files
+    are written."""
+    with progress(f"building the procedural {DEMO_SCENE} scene", verbose):
         ps = mj.scenes.generate(DEMO_SCENE, 0)
         scene = mj.Scene.from_points(ps.points, voxel_size=0.02)
     name = demo_target(ps, target)
     config = mj.SolverConfig()
     problem = mj.DockingProblem(target=ps.targets[ps.target_names.index(name)])
-    result = _solve(robot, scene, problem, config, seed)
-    table = summary_table(robot, result, config, target_name=name)
+    result = _solve(robot, scene, problem, config, seed, verbose)
+    region = region_line(scene, problem, result)
+    table = summary_table(robot, result, config, target_name=name, region=region)
     if show is not None:
         show(table)
     folder = Path(out)
     folder.mkdir(parents=True, exist_ok=True)
+    np.save(folder / DEMO_SCENE_FILE, np.asarray(ps.points, dtype=np.float32))
     extra = {"robot": robot.name, "joint_names": list(robot.joint_names), "scene": DEMO_SCENE}
     _write_json(result, folder / "result.json", {**extra, "target_name": name})
-    _viz().plot_topdown(robot, scene, result, path=folder / "docking.png", config=config)
+    _viz().plot_topdown(robot, ps, result, path=folder / "docking.png", config=config)
     return result, table
+
+
+def _default_target(names: list[str]) -> str:
+    return next((n for n in DEMO_TARGETS if n in names), names[0])
 
 
 def demo_target(ps, name: str | None = None) -> str:
@@ -336,23 +403,25 @@ def demo_target(ps, name: str | None = None) -> str:
         if name not in ps.target_names:
             raise UsageError(f"--target: {name!r} is not a {ps.name} target; {ps.target_names}")
         return name
-    return next((n for n in DEMO_TARGETS if n in ps.target_names), ps.target_names[0])
+    return _default_target(ps.target_names)
 
 
 def run_solve(args: argparse.Namespace) -> int:
-    """``motojax solve SCENE --target X,Y,Z``: dock in a scene file, write JSON (and plots)."""
+    """``motojax solve SCENE --target X,Y,Z``: dock in a scene file, write JSON (and plots).
+    Returns 0 when the answer is feasible, 1 when it is not."""
     target = parse_floats("--target", args.target, 3)
     start_values = None if args.start is None else parse_floats("--start", args.start)
     _check_inputs(args)
-    robot = _robot(args)
+    verbose = _verbose(args)
+    robot = _robot(args, verbose)
     start = None if start_values is None else solver.check_start(robot, start_values)
     robot.arm_index(args.arm)  # a bad arm name fails here, before the scene is built
     problem = mj.DockingProblem(target=target, start=start, arm=args.arm)
-    with Status(f"loading {args.scene}"):
+    with progress(f"loading {args.scene}", verbose):
         scene = mj.Scene.from_file(args.scene, voxel_size=args.voxel)
     config = mj.SolverConfig()
-    result = _solve(robot, scene, problem, config, args.seed)
-    _say(summary_table(robot, result, config))
+    result = _solve(robot, scene, problem, config, args.seed, verbose)
+    _say(summary_table(robot, result, config, region=region_line(scene, problem, result)))
     extra = {"robot": robot.name, "joint_names": list(robot.joint_names), "scene": args.scene}
     _write_json(result, Path(args.out), extra)
     if args.plot:
@@ -360,6 +429,9 @@ def run_solve(args: argparse.Namespace) -> int:
     if args.glb:
         _viz().export_glb(robot, scene, result.q, args.glb, target=result.target)
     _say(f"wrote {', '.join(p for p in (args.out, args.plot, args.glb) if p)}")
+    if not result.feasible:
+        sys.stderr.write(f"motojax: infeasible: {result.reason} (exit status 1)\n")
+        return 1
     return 0
 
 
@@ -378,8 +450,8 @@ def _check_inputs(args: argparse.Namespace) -> None:
         raise UsageError(f"--voxel must be > 0, got {args.voxel}")
 
 
-def _robot(args: argparse.Namespace):
-    with Status("loading the robot"):
+def _robot(args: argparse.Namespace, verbose: bool = True):
+    with progress("loading the robot", verbose):
         if args.mjcf is not None:
             return mj.Robot.from_mjcf(args.mjcf, keypoint_sites=args.keypoint_site)
         return _cache.cached_robot(args.robot or "stretch")
@@ -420,7 +492,8 @@ def _one_line(err: BaseException) -> str:
 
 
 def main(argv: list[str] | None = None) -> int:
-    """Run the command line; returns the exit status (0 ok, 2 bad arguments, 1 failure)."""
+    """Run the command line; returns the exit status (0 ok, 1 infeasible or a failure, 2 bad
+    arguments or input)."""
     parser = build_parser()
     args = parser.parse_args(_join_negative_values(list(sys.argv[1:] if argv is None else argv)))
     logging.basicConfig(

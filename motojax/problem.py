@@ -6,12 +6,15 @@ the value. Inside the compiled solver nothing raises.
 
 from __future__ import annotations
 
-import math
+import dataclasses
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass, field
 from typing import Any
 
 import numpy as np
+
+from motojax import _validate as V
+from motojax.anneal import AnnealConfig
 
 DEFAULT_WEIGHTS = {
     "keypoint": 10.0,
@@ -33,26 +36,13 @@ def as_point(name: str, value: Any) -> np.ndarray:
     return arr
 
 
-def _positive(name: str, value: Any, allow_zero: bool = False) -> float:
-    ok = isinstance(value, int | float | np.floating | np.integer) and math.isfinite(value)
-    if not ok or value < 0 or (value == 0 and not allow_zero):
-        bound = ">= 0" if allow_zero else "> 0"
-        raise ValueError(f"{name} must be a finite number {bound}, got {value!r}")
-    return float(value)
-
-
-def _count(name: str, value: Any, minimum: int = 1) -> int:
-    if not isinstance(value, int | np.integer) or isinstance(value, bool) or value < minimum:
-        raise ValueError(f"{name} must be an int >= {minimum}, got {value!r}")
-    return int(value)
-
-
 @dataclass(frozen=True)
 class DockingProblem:
     """One docking problem.
 
     target: (3,) target keypoint TK (m, world frame, z up).
-    start: (dof,) configuration the robot starts from; None = the robot's home at the origin.
+    start: (dof,) configuration the robot starts from; None or "home" = the robot's home
+        (its ``home`` keyframe, else its first keyframe, else qpos0) with the base at the origin.
     arm: which arm touches TK (name or index); None = try every arm, keep the best feasible one.
     arm_offset: (3,) arm keypoint offset in the keypoint-site frame (a held tool's tip, a point
         seen by a wrist camera); None = the site itself (empty gripper).
@@ -69,7 +59,11 @@ class DockingProblem:
 
     def __post_init__(self):
         object.__setattr__(self, "target", as_point("target", self.target))
-        if self.start is not None:
+        if isinstance(self.start, str) and self.start == "home":
+            object.__setattr__(self, "start", None)
+        elif self.start is not None:
+            if isinstance(self.start, str):
+                raise ValueError(f"start must be a configuration, None or 'home', got {self.start!r}")
             start = np.asarray(self.start, dtype=np.float64)
             if start.ndim != 1 or not np.all(np.isfinite(start)):
                 raise ValueError(f"start must be a 1-D finite configuration, got {self.start!r}")
@@ -77,6 +71,18 @@ class DockingProblem:
         if self.arm_offset is not None:
             object.__setattr__(self, "arm_offset", as_point("arm_offset", self.arm_offset))
         check_region(self.base_region)
+
+
+def _weights(weights: Any) -> dict[str, float]:
+    """The default weights updated by ``weights``, each checked; ValueError naming the term."""
+    if not isinstance(weights, Mapping):
+        raise ValueError(f"weights must be a mapping of term name to weight, got {weights!r}")
+    out = dict(DEFAULT_WEIGHTS)
+    for key, value in dict(weights).items():
+        if key not in DEFAULT_WEIGHTS:
+            raise ValueError(f"weights: unknown term {key!r}; terms: {list(DEFAULT_WEIGHTS)}")
+        out[key] = V.positive(f"weights[{key!r}]", value, allow_zero=True)
+    return out
 
 
 def check_region(region: Any) -> None:
@@ -89,63 +95,82 @@ def check_region(region: Any) -> None:
         )
 
 
+# The docking annealer: a short, wide search with Adam refinements (the generic AnnealConfig
+# defaults are SciPy's, for long runs on small problems); see benchmarks/results/stages-cpu.json.
+DOCKING_ANNEAL = AnnealConfig(
+    num_chains=64,
+    proposals_per_chain=64,
+    max_steps=30,
+    patience=6,
+    tol=1e-4,
+    initial_temp=50.0,
+    local_every=10,
+    local_steps=30,
+    local_chains=8,
+    local_method="adam",
+    local_lr=0.01,
+)
+_BUDGET = ("num_chains", "proposals_per_chain", "max_steps", "patience")
+
+
 @dataclass(frozen=True)
 class SolverConfig:
-    """Solver settings. Shape-fixing fields (counts) are static; the rest are traced values, so
+    """Docking settings. Shape-fixing fields (counts) are static; the rest are traced values, so
     changing them between solves does not recompile.
 
-    eps0: collision safety margin (m), Eq. 7.  reach_tol: keypoint reach tolerance (m).
+    eps0: the collision cost's hinge margin (m), Eq. 7: the optimiser keeps this far away.
+    min_clearance: what "collision-free" means in the verdict (m): the robot's exact geometry
+        outside the contact region at least this far from the scene.
+    reach_tol: keypoint reach tolerance (m).
     contact_radius: robot points within this distance of the target are the contact region,
         left out of the collision cost and of the clearance (0 = the paper's Eq. 7 exactly).
     query_inflation: the collision cost reads each query point as a sphere of this fraction of
         its covering radius (1 = conservative for the whole surface, 0 = bare points as in the
-        paper); the answer is always verified with the dense check points.
+        paper); the answer is always verified with the robot's exact geometry.
     search_radius: half-width of the base search window around the target (m).
+    search: "touch" (default): the annealer proposes yaw and arm joints and the base follows in
+        closed form so that AK touches TK (``motojax.solver.touch``); "box": it searches base
+        and arm joints over the whole box, as the paper's solver does.
     r_min, r_max: arm-margin bounds (m), Eq. 9; None = the robot's own.
-    weights: per-term weights (keypoint, collision, smoothness, margin).
-    num_chains x proposals_per_chain: proposals evaluated per annealing step.
-    max_steps, patience, tol: stopping rules (the solver always ends).
-    local_every, local_steps, local_chains, local_method, local_lr: the annealer's periodic
-        local search on its best chains (step sizes in box widths).
+    weights: per-term weights (keypoint, collision, smoothness, margin, region).
+    anneal: the annealer's settings (``motojax.anneal.AnnealConfig``; ``DOCKING_ANNEAL``).
+    num_chains, proposals_per_chain, max_steps, patience: the annealing budget, shortcuts for
+        the same fields of ``anneal`` (given here, they replace those of ``anneal``, and
+        ``local_chains`` is capped at ``num_chains``; read here, they are always ``anneal``'s).
     polish_steps, polish_lr: the final decaying descent from the best chains; its small first
-        step (1e-3 box widths: 3 mm of base on a 3 m window) is what lets it follow the narrow
-        valley of poses that touch TK (0.01 measured: no improvement in 200 steps).
-    repair_steps: a descent on the criteria themselves (dense clearance, reach, radius) that
-        replaces an infeasible answer when it finds a feasible one nearby (0 = off).
-    trajectory_steps (T), max_base_step (m, rad), max_joint_step (rad or m): Algorithm 1.
+        step (in box widths) follows the narrow valley of poses that touch TK.
+    repair_steps: a descent on the criteria themselves (clearance, reach, radius) that replaces
+        an infeasible answer when it finds a feasible one nearby (0 = off).
+    trajectory_steps (T), max_base_step (m, rad), max_joint_step (rad or m),
+        waypoint_proposals: Algorithm 1.
     alternatives: up to this many other feasible docking poses, each at least
         min_separation (m) from the others in base position.
     problems_per_pass: ``solve_batch`` solves its problems in passes of at most this many
         (vmapped within a pass, passes one after another), so that device memory grows with the
-        pass, not with B; None = as many as make about 2**20 proposals per annealing step
-        on a GPU (256 problems at the default 64 x 64), which already fills the card, and
-        2**12 on a CPU (one problem at 64 x 64: each then stops at its own patience instead of
-        waiting for the slowest problem of its pass). Pass sizes of two or more give the
-        answers of one pass; a pass of one can differ from them in float rounding.
+        pass, not with B; None = a platform default (2**20 proposals per annealing step on a
+        GPU, one default problem on a CPU, where each then stops at its own patience). Pass
+        sizes of two or more give the answers of one pass; a pass of one can differ from them
+        in float rounding.
     """
 
     eps0: float = 0.05
+    min_clearance: float = 0.02
     contact_radius: float = 0.1
     query_inflation: float = 0.5
     reach_tol: float = 0.02
     search_radius: float = 1.5
+    search: str = "touch"
     r_min: float | None = None
     r_max: float | None = None
     weights: Mapping[str, float] = field(default_factory=lambda: dict(DEFAULT_WEIGHTS))
-    num_chains: int = 64
-    proposals_per_chain: int = 64
-    max_steps: int = 30
-    patience: int = 6
-    tol: float = 1e-4
-    local_every: int = 10
-    local_steps: int = 30
-    local_chains: int = 8
-    local_method: str = "adam"
-    local_lr: float = 0.01
+    anneal: AnnealConfig = DOCKING_ANNEAL
+    num_chains: int | None = None
+    proposals_per_chain: int | None = None
+    max_steps: int | None = None
+    patience: int | None = None
     polish_steps: int = 200
     polish_lr: float = 0.001
     repair_steps: int = 100
-    initial_temp: float = 50.0
     waypoint_proposals: int = 256
     alternatives: int = 3
     min_separation: float = 0.3
@@ -155,50 +180,37 @@ class SolverConfig:
     max_joint_step: float = 0.25
 
     def __post_init__(self):
-        _positive("eps0", self.eps0, allow_zero=True)
-        _positive("contact_radius", self.contact_radius, allow_zero=True)
-        _positive("query_inflation", self.query_inflation, allow_zero=True)
-        _positive("reach_tol", self.reach_tol)
-        _positive("search_radius", self.search_radius)
-        _positive("max_base_step", self.max_base_step)
-        _positive("max_joint_step", self.max_joint_step)
-        _positive("tol", self.tol, allow_zero=True)
-        _positive("polish_lr", self.polish_lr)
+        def put(name, value):
+            object.__setattr__(self, name, value)
+
+        for name in ("eps0", "min_clearance", "contact_radius", "query_inflation"):
+            put(name, V.positive(name, getattr(self, name), allow_zero=True))
+        for name in ("reach_tol", "search_radius", "max_base_step", "max_joint_step"):
+            put(name, V.positive(name, getattr(self, name)))
+        put("polish_lr", V.positive("polish_lr", self.polish_lr))
+        put("min_separation", V.positive("min_separation", self.min_separation, allow_zero=True))
         for name in ("r_min", "r_max"):
             if getattr(self, name) is not None:
-                _positive(name, getattr(self, name), allow_zero=True)
+                put(name, V.positive(name, getattr(self, name), allow_zero=True))
         if self.r_min is not None and self.r_max is not None and self.r_min > self.r_max:
             raise ValueError(f"r_min must be <= r_max, got r_min={self.r_min}, r_max={self.r_max}")
-        if not isinstance(self.weights, Mapping):
-            raise ValueError(
-                f"weights must be a mapping of term name to weight, got {self.weights!r}"
-            )
-        weights = dict(DEFAULT_WEIGHTS)
-        for key, value in dict(self.weights).items():
-            if key not in DEFAULT_WEIGHTS:
-                raise ValueError(f"weights: unknown term {key!r}; terms: {list(DEFAULT_WEIGHTS)}")
-            weights[key] = _positive(f"weights[{key!r}]", value, allow_zero=True)
-        object.__setattr__(self, "weights", weights)
-        for name in ("num_chains", "proposals_per_chain", "max_steps", "patience"):
-            _count(name, getattr(self, name))
-        _positive("initial_temp", self.initial_temp)
-        _positive("local_lr", self.local_lr)
-        if self.local_method not in ("adam", "lbfgs"):
-            raise ValueError(f"local_method must be 'adam' or 'lbfgs', got {self.local_method!r}")
-        _count("local_chains", self.local_chains, minimum=0)
-        for name in ("local_every", "trajectory_steps", "waypoint_proposals"):
-            _count(name, getattr(self, name))
-        _count("local_steps", self.local_steps, minimum=0)
-        _count("polish_steps", self.polish_steps, minimum=0)
-        _count("repair_steps", self.repair_steps, minimum=0)
-        _count("alternatives", self.alternatives, minimum=0)
-        _positive("min_separation", self.min_separation, allow_zero=True)
+        put("weights", _weights(self.weights))
+        V.choice("search", self.search, ("touch", "box"))
+        if not isinstance(self.anneal, AnnealConfig):
+            raise ValueError(f"anneal must be an AnnealConfig, got {type(self.anneal).__name__}")
+        given = {k: getattr(self, k) for k in _BUDGET if getattr(self, k) is not None}
+        if "num_chains" in given:  # fewer chains than refined ones: refine them all
+            chains = V.count("num_chains", given["num_chains"])
+            given["local_chains"] = min(self.anneal.local_chains, chains)
+        put("anneal", dataclasses.replace(self.anneal, **given))
+        for name in _BUDGET:
+            put(name, getattr(self.anneal, name))
+        for name in ("trajectory_steps", "waypoint_proposals"):
+            put(name, V.count(name, getattr(self, name)))
+        for name in ("polish_steps", "repair_steps", "alternatives"):
+            put(name, V.count(name, getattr(self, name), minimum=0))
         if self.problems_per_pass is not None:
-            _count("problems_per_pass", self.problems_per_pass)
-        if self.local_chains > self.num_chains:
-            raise ValueError(
-                f"local_chains must be <= num_chains ({self.num_chains}), got {self.local_chains}"
-            )
+            put("problems_per_pass", V.count("problems_per_pass", self.problems_per_pass))
 
     def margin_bounds(self, robot) -> tuple[float, float]:
         """(r_min, r_max): the config's, else the robot's; checked for order."""
@@ -255,11 +267,12 @@ class DockingResult:
 
     def summary(self) -> str:
         """A short human-readable table."""
+        x, y, yaw = (float(v) for v in self.base)
         rows = [
             ("feasible", f"{self.feasible}" + (f"  ({self.reason})" if self.reason else "")),
             ("arm", self.arm_name),
-            ("base x, y, yaw", np.array2string(self.base, precision=3)),
-            ("arm joints", np.array2string(self.arm, precision=3)),
+            ("base", f"x {x:.3f} m, y {y:.3f} m, yaw {np.degrees(yaw):.1f} deg"),
+            ("arm joints", np.array2string(self.arm, precision=3) + "  (m slide, rad hinge)"),
             ("reach error", f"{self.reach_error * 100:.2f} cm"),
             ("clearance", f"{self.clearance * 100:.2f} cm"),
             ("radius (margin)", f"{self.radius:.3f} m"),

@@ -207,7 +207,7 @@ def footprint_points(robot: Any, n: int = 16, height: float | None = 0.25) -> np
         raise ValueError(f"n must be an integer >= 3, got {n!r}")
     if height is not None and _finite("height", height) < 0.0:
         raise ValueError(f"height must be >= 0 or None, got {height!r}")
-    model, body = robot.model, robot._base_body
+    model, body = robot.model, robot.base_body
     geoms = [int(g) for g in robot.collision_geoms if int(model.geom_bodyid[g]) == body]
     if not geoms:
         raise ValueError(f"the base body {model.body(body).name!r} has no collision geoms")

@@ -9,13 +9,18 @@ would collide (contype or conaffinity non-zero), and fixed in their geom frames.
 evenly: an area-weighted share per geom, then farthest-point thinning of a dense area-weighted
 sample, so the largest gap between points is about as small as their number allows (random
 sampling leaves holes through which a link can tunnel through a thin surface). A second, denser
-set (``check_points``) verifies every answer the solver returns.
+set (``check_points``) verifies every answer the solver returns, and the verdict geometry
+(``verdict_points``) judges clearance with each geom's own shape: spheres and capsules by their
+centre or axis points with the geom's radius, other shapes by surface samples at most half a
+voxel apart.
+
+Models load from MJCF (:meth:`Robot.from_mjcf`) or URDF (:meth:`Robot.from_urdf`); mesh geoms
+read STL/OBJ natively and other formats (an ASCII STL, COLLADA, PLY) through trimesh.
 """
 
 from __future__ import annotations
 
 import contextlib
-import copy
 import io
 import logging
 import os
@@ -29,37 +34,47 @@ import jax.numpy as jnp
 import mujoco
 import numpy as np
 
+from motojax._geometry import (
+    VerdictGeometry,
+    _collision_geoms,
+    _surface_points,
+    _verdict_geometry,
+)
+from motojax._mjcf import (
+    _arm_groups,
+    _check_base_types,
+    _check_joint_types,
+    _check_names,
+    _compile,
+    _ensure_base_joints,
+    _home_key,
+    _joint_bounds,
+    _kinematic_copy,
+    _load_meshes,
+    _load_spec,
+    _model_dir,
+    _quat_to_mat,
+    _readonly,
+    _segments,
+    _tree,
+)
 from motojax.kernels import fk
 
 if TYPE_CHECKING:  # imported where used: MJX (with trimesh) takes ~0.6 s to import
-    import trimesh
     from mujoco import mjx
+
 
 log = logging.getLogger("motojax")
 
+
 BASE_JOINTS = ("base_x", "base_y", "base_yaw")
-_BASE_TYPES = (
-    mujoco.mjtJoint.mjJNT_SLIDE,
-    mujoco.mjtJoint.mjJNT_SLIDE,
-    mujoco.mjtJoint.mjJNT_HINGE,
-)
+
 
 # Built-in robots: asset file, keypoint sites, arm names, margin bounds (r_min, r_max) in metres.
 BUILTINS = {
     "stretch": ("stretch.xml", ("grasp_center",), ("arm",), (0.45, 1.0)),
     "dual_piper": ("dual_piper.xml", ("left_grasp", "right_grasp"), ("left", "right"), (0.3, 0.8)),
 }
-
-
-class _GeomType:
-    """MuJoCo geom type codes as plain ints (model arrays hold ints, not enum members)."""
-
-    BOX = int(mujoco.mjtGeom.mjGEOM_BOX)
-    SPHERE = int(mujoco.mjtGeom.mjGEOM_SPHERE)
-    ELLIPSOID = int(mujoco.mjtGeom.mjGEOM_ELLIPSOID)
-    CAPSULE = int(mujoco.mjtGeom.mjGEOM_CAPSULE)
-    CYLINDER = int(mujoco.mjtGeom.mjGEOM_CYLINDER)
-    MESH = int(mujoco.mjtGeom.mjGEOM_MESH)
 
 
 class Kinematics(NamedTuple):
@@ -80,7 +95,17 @@ class Kinematics(NamedTuple):
 class Robot:
     """A mobile manipulator: planar base joints first, then arm joints; MJX kinematics on device.
 
-    Build one with :func:`load_robot` or :meth:`Robot.from_mjcf`. Attributes are read-only.
+    Build one with :func:`load_robot`, :meth:`Robot.from_mjcf` or :meth:`Robot.from_urdf`.
+    Attributes are read-only. Besides the layout (``joint_names``, ``lower``, ``upper``...):
+
+    qpos0: (nq,) the full MuJoCo qpos that joints outside ``q`` are held at (the ``home``
+        keyframe, else the first keyframe, else the model's qpos0).
+    qpos_index: (dof,) qpos address of each entry of ``q``.
+    site_ids: (K,) MuJoCo site ids of the keypoint sites. base_body: id of the body that
+        carries the base yaw joint (its origin is the base centre).
+    fk_tree: the static ``kernels.fk.Tree`` of the bodies that carry sites and collision geoms.
+    query_segments, check_segments: ``kernels.fk.transform_points`` runs (tree body, (n, 3)
+        body-frame points) of the query and check points, in their order.
     """
 
     def __init__(
@@ -105,15 +130,13 @@ class Robot:
         self.keypoint_sites = tuple(keypoint_sites)
         self.arm_names = tuple(arm_names)
         jids = [model.joint(n).id for n in self.joint_names]
-        self._qpos_index = np.array([model.jnt_qposadr[j] for j in jids], dtype=np.int32)
-        self.lower = np.array([model.jnt_range[j, 0] for j in jids], dtype=np.float32)
-        self.upper = np.array([model.jnt_range[j, 1] for j in jids], dtype=np.float32)
-        unlimited = ~np.array([model.jnt_limited[j] for j in jids], dtype=bool)
-        self.lower[unlimited], self.upper[unlimited] = -np.pi, np.pi
-        self.lower[2], self.upper[2] = -np.pi, np.pi  # yaw lives on a circle
-        self._site_ids = np.array([model.site(s).id for s in self.keypoint_sites], dtype=np.int32)
-        self._base_body = int(model.jnt_bodyid[jids[2]])
-        self.arm_groups = _arm_groups(model, jids[3:], self._site_ids)
+        self.qpos_index = _readonly(np.array([model.jnt_qposadr[j] for j in jids], np.int32))
+        self.lower, self.upper = _joint_bounds(model, jids)
+        self.site_ids = _readonly(
+            np.array([model.site(s).id for s in self.keypoint_sites], np.int32)
+        )
+        self.base_body = int(model.jnt_bodyid[jids[2]])
+        self.arm_groups = _arm_groups(model, jids[3:], self.site_ids)
         self.collision_geoms = _collision_geoms(model)
         self.geom_names = tuple(model.geom(g).name or f"geom{g}" for g in self.collision_geoms)
         self.query_geom, self.query_local, self.query_radii = _surface_points(
@@ -122,13 +145,14 @@ class Robot:
         self.check_geom, self.check_local, _ = _surface_points(
             model, self.collision_geoms, num_check_points, seed + 1
         )
-        self._qpos0 = np.asarray(model.key_qpos[_home_key(model)] if model.nkey else model.qpos0)
-        self._tree, self._tree_index = _tree(model, self._site_ids, self.collision_geoms)
-        self._query_segments = _segments(model, self._tree_index, self.query_geom, self.query_local)
-        self._check_segments = _segments(model, self._tree_index, self.check_geom, self.check_local)
-        self._site_body = [self._tree_index[int(model.site_bodyid[s])] for s in self._site_ids]
-        self._site_pos = model.site_pos[self._site_ids].astype(np.float32)
-        self._site_rot = np.stack([_quat_to_mat(model.site_quat[s]) for s in self._site_ids])
+        self.qpos0 = _readonly(model.key_qpos[_home_key(model)] if model.nkey else model.qpos0)
+        self.fk_tree, self._tree_index = _tree(model, self.site_ids, self.collision_geoms)
+        self.query_segments = _segments(model, self._tree_index, self.query_geom, self.query_local)
+        self.check_segments = _segments(model, self._tree_index, self.check_geom, self.check_local)
+        self._site_body = [self._tree_index[int(model.site_bodyid[s])] for s in self.site_ids]
+        self._site_pos = model.site_pos[self.site_ids].astype(np.float32)
+        self._site_rot = np.stack([_quat_to_mat(model.site_quat[s]) for s in self.site_ids])
+        self._verdict: dict[float, VerdictGeometry] = {}
         self.r_min, self.r_max = margin if margin is not None else self._sampled_margin(seed)
 
     # ------------------------------------------------------------------ construction
@@ -152,15 +176,78 @@ class Robot:
 
         Base joints are found by name (``base_x``, ``base_y``, ``base_yaw`` or ``base_joints``);
         a freejoint on the root body (as MuJoCo Menagerie models have) is replaced by planar x/y/
-        yaw joints. ``arm_joints`` default to every other joint; ``keypoint_sites`` name the arm
-        keypoint sites (required). ``margin`` is (r_min, r_max) of Eq. 9; None estimates it from
-        the arm's workspace (5th and 95th percentile of the radius over uniform joint samples).
+        yaw joints. ``arm_joints`` default to every other joint; joints outside them (gripper
+        linkages coupled by equality constraints or tendons) are held at :attr:`qpos0`.
+        ``keypoint_sites`` name the arm keypoint sites (required). Joints without a range span
+        [-pi, pi] (base x/y: +-50 m). Mesh files resolve as MuJoCo resolves them (the model's
+        folder and ``meshdir``); a missing one is a ValueError naming it. ``margin`` is
+        (r_min, r_max) of Eq. 9; None estimates it from the arm's workspace (5th and 95th
+        percentile of the radius over uniform joint samples).
         """
         spec = _load_spec(mjcf)
+        _load_meshes(spec, _model_dir(mjcf))
         base_joints = tuple(base_joints) if base_joints is not None else BASE_JOINTS
         _ensure_base_joints(spec, base_joints)
-        model = _compile(spec, mjcf)
+        return cls._from_spec(
+            spec,
+            base_joints,
+            arm_joints,
+            keypoint_sites,
+            arm_names=arm_names,
+            margin=margin,
+            num_query_points=num_query_points,
+            num_check_points=num_check_points,
+            seed=seed,
+            name=name,
+        )
+
+    @classmethod
+    def from_urdf(
+        cls,
+        urdf: str | os.PathLike,
+        keypoint_links: Sequence[tuple[str, Sequence[float]]],
+        base_joints: Sequence[str] | None = None,
+        arm_joints: Sequence[str] | None = None,
+        package_dirs: Sequence[str | os.PathLike] | None = None,
+        **kwargs,
+    ) -> Robot:
+        """Load a URDF file through MuJoCo's own URDF import.
+
+        ``keypoint_links``: ``(link_name, (x, y, z))`` pairs, an arm keypoint at that offset in
+        the link's frame (a site ``<link>_keypoint`` is added to the link's body). ``package://``
+        mesh paths resolve against ``package_dirs``; other relative paths against the URDF's
+        folder. Base joints are found by name, or a floating root's freejoint (or a fixed root)
+        gets planar x/y/yaw joints named ``base_joints`` (default ``base_x, base_y, base_yaw``).
+        Only collision geometry is kept. kwargs are :meth:`from_mjcf`'s keyword arguments.
+        """
+        from motojax import urdf as urdf_lib
+
+        spec, sites = urdf_lib.load_spec(urdf, keypoint_links, package_dirs)
+        _load_meshes(spec, os.path.dirname(os.path.abspath(str(urdf))))
+        base_joints = tuple(base_joints) if base_joints is not None else BASE_JOINTS
+        _ensure_base_joints(spec, base_joints, fixed_root=True)
+        kwargs.setdefault("arm_names", tuple(link for link, _ in keypoint_links))
+        return cls._from_spec(spec, base_joints, arm_joints, sites, **kwargs)
+
+    @classmethod
+    def _from_spec(
+        cls,
+        spec: mujoco.MjSpec,
+        base_joints: tuple[str, ...],
+        arm_joints: Sequence[str] | None,
+        keypoint_sites: Sequence[str] | None,
+        *,
+        arm_names: Sequence[str] | None = None,
+        margin: tuple[float, float] | None = None,
+        num_query_points: int = 128,
+        num_check_points: int = 1024,
+        seed: int = 0,
+        name: str | None = None,
+    ) -> Robot:
+        """Compile ``spec`` (base joints in place) and validate the layout arguments."""
+        model = _compile(spec)
         _check_joint_types(model)
+        _check_base_types(model, base_joints)
         all_joints = [model.joint(i).name for i in range(model.njnt)]
         if arm_joints is None:
             arm_joints = [j for j in all_joints if j not in base_joints]
@@ -208,7 +295,7 @@ class Robot:
 
     def home(self) -> np.ndarray:
         """(dof,) home configuration: base at the origin, arm at the `home` keyframe (or qpos0)."""
-        q = self._qpos0[self._qpos_index].astype(np.float32)
+        q = self.qpos0[self.qpos_index].astype(np.float32)
         q[:3] = 0.0
         return np.clip(q, self.lower, self.upper)
 
@@ -247,8 +334,11 @@ class Robot:
         one = self._lean_one if backend == "lean" else self._mjx_one
         return _batched(lambda qi: _with_offsets(one(qi), offsets), q)
 
-    def _qpos(self, q: jax.Array) -> jax.Array:
-        return jnp.asarray(self._qpos0, q.dtype).at[self._qpos_index].set(q)
+    def qpos(self, q: jax.Array) -> jax.Array:
+        """(..., nq) the full MuJoCo qpos of ``q`` (..., dof): held joints at ``qpos0``."""
+        q = jnp.asarray(q)
+        full = jnp.broadcast_to(jnp.asarray(self.qpos0, q.dtype), q.shape[:-1] + self.qpos0.shape)
+        return full.at[..., self.qpos_index].set(q)
 
     @cached_property
     def mjx_model(self) -> mjx.Model:
@@ -260,16 +350,16 @@ class Robot:
         return _mjx().make_data(self.mjx_model)
 
     def _mjx_one(self, q: jax.Array) -> Kinematics:
-        d = _mjx().kinematics(self.mjx_model, self._data0.replace(qpos=self._qpos(q)))
+        d = _mjx().kinematics(self.mjx_model, self._data0.replace(qpos=self.qpos(q)))
         return Kinematics(
-            keypoints=d.site_xpos[self._site_ids],
-            keypoint_rot=d.site_xmat[self._site_ids],
+            keypoints=d.site_xpos[self.site_ids],
+            keypoint_rot=d.site_xmat[self.site_ids],
             points=_geom_points(d, self.query_geom, self.query_local),
-            base=d.xpos[self._base_body],
+            base=d.xpos[self.base_body],
         )
 
     def _lean_one(self, q: jax.Array, segments=None) -> Kinematics:
-        pos, rot = fk.forward(self._tree, self._qpos(q))
+        pos, rot = fk.forward(self.fk_tree, self.qpos(q))
         site_rot = jnp.stack([rot[b] @ self._site_rot[k] for k, b in enumerate(self._site_body)])
         site_pos = jnp.stack(
             [pos[b] + rot[b] @ self._site_pos[k] for k, b in enumerate(self._site_body)]
@@ -277,8 +367,8 @@ class Robot:
         return Kinematics(
             keypoints=site_pos,
             keypoint_rot=site_rot,
-            points=fk.transform_points(pos, rot, segments or self._query_segments),
-            base=pos[self._tree_index[self._base_body]],
+            points=fk.transform_points(pos, rot, segments or self.query_segments),
+            base=pos[self._tree_index[self.base_body]],
         )
 
     def keypoints(self, q: jax.Array) -> jax.Array:
@@ -293,10 +383,44 @@ class Robot:
         """(..., N_check, 3) the dense verification points on the robot surface, world frame."""
 
         def one(qi):
-            pos, rot = fk.forward(self._tree, self._qpos(qi))
-            return fk.transform_points(pos, rot, self._check_segments)
+            pos, rot = fk.forward(self.fk_tree, self.qpos(qi))
+            return fk.transform_points(pos, rot, self.check_segments)
 
         return _batched(one, q)
+
+    def verdict_geometry(self, voxel_size: float) -> VerdictGeometry:
+        """The verdict's check spheres for a field of ``voxel_size`` (m), built once per size."""
+        if isinstance(voxel_size, bool) or not (
+            isinstance(voxel_size, int | float | np.floating) and 0 < voxel_size < np.inf
+        ):
+            raise ValueError(f"voxel_size must be a positive number (m), got {voxel_size!r}")
+        key = float(voxel_size)
+        if key not in self._verdict:
+            self._verdict[key] = _verdict_geometry(
+                self.model, self._tree_index, self.collision_geoms, key
+            )
+        return self._verdict[key]
+
+    def verdict_points(self, q: jax.Array, voxel_size: float) -> jax.Array:
+        """(..., M, 3) world centres of the verdict's check spheres at ``q`` (..., dof).
+
+        The clearance of a pose is ``min(distance(points) - verdict_radii(voxel_size))``.
+        """
+        segments = self.verdict_geometry(voxel_size).segments
+
+        def one(qi):
+            pos, rot = fk.forward(self.fk_tree, self.qpos(qi))
+            return fk.transform_points(pos, rot, segments)
+
+        return _batched(one, q)
+
+    def verdict_radii(self, voxel_size: float) -> np.ndarray:
+        """(M,) float32 radius of each verdict check sphere (0 for surface samples)."""
+        return self.verdict_geometry(voxel_size).radii
+
+    def verdict_geom(self, voxel_size: float) -> np.ndarray:
+        """(M,) int32 MuJoCo geom id of each verdict check sphere."""
+        return self.verdict_geometry(voxel_size).geom
 
     def radius(self, q: jax.Array) -> jax.Array:
         """(..., K) horizontal distance from each keypoint to the base centre (r of Eq. 9)."""
@@ -344,9 +468,6 @@ def load_robot(name: str, **kwargs) -> Robot:
     return Robot.from_mjcf(xml, keypoint_sites=sites, arm_names=arms, name=name, **kwargs)
 
 
-# ---------------------------------------------------------------------- pure helpers
-
-
 def _mjx():
     """``mujoco.mjx``, imported on first use."""
     with contextlib.redirect_stdout(io.StringIO()):  # mjx prints when its optional warp is absent
@@ -382,253 +503,3 @@ def _geom_points(d: mjx.Data, geom: np.ndarray, local: np.ndarray) -> jax.Array:
         g = int(geom[a])
         parts.append(d.geom_xpos[g] + jnp.asarray(local[a:b], d.geom_xmat.dtype) @ d.geom_xmat[g].T)
     return jnp.concatenate(parts, axis=0)
-
-
-# ---------------------------------------------------------------------- host-side loading
-
-
-def _load_spec(mjcf: str | os.PathLike) -> mujoco.MjSpec:
-    text = str(mjcf)
-    try:
-        if isinstance(mjcf, str) and text.lstrip().startswith("<"):
-            return mujoco.MjSpec.from_string(text)
-        if not os.path.isfile(text):
-            raise ValueError(f"mjcf: no such file {text!r}")
-        return mujoco.MjSpec.from_file(text)
-    except ValueError as err:
-        if str(err).startswith("mjcf:"):
-            raise
-        raise ValueError(f"mjcf: MuJoCo could not parse the model: {err}") from err
-
-
-def _compile(spec: mujoco.MjSpec, mjcf) -> mujoco.MjModel:
-    try:
-        return spec.compile()
-    except ValueError as err:
-        raise ValueError(f"mjcf: MuJoCo could not compile the model: {err}") from err
-
-
-def _ensure_base_joints(spec: mujoco.MjSpec, names: Sequence[str]) -> None:
-    """Leave named base joints alone, or replace a root freejoint by planar x/y/yaw joints."""
-    existing = {j.name for j in spec.joints}
-    if all(n in existing for n in names):
-        return
-    root_free = [
-        j for b in spec.worldbody.bodies for j in b.joints if j.type == mujoco.mjtJoint.mjJNT_FREE
-    ]
-    if not root_free:
-        raise ValueError(
-            f"base joints not found: looked for joints named {list(names)} or a freejoint on a "
-            f"root body; the model has joints {sorted(existing)}"
-        )
-    joint = root_free[0]
-    body = joint.parent
-    spec.delete(joint)
-    rot = _quat_to_mat(np.asarray(body.quat, dtype=float))
-    for name, jtype, world_axis in zip(names, _BASE_TYPES, np.eye(3), strict=True):
-        body.add_joint(name=name, type=jtype, axis=rot.T @ world_axis)
-    log.info("replaced the freejoint of body %r by planar joints %s", body.name, list(names))
-
-
-def _tree(model: mujoco.MjModel, site_ids, geoms) -> tuple[fk.Tree, dict[int, int]]:
-    """The bodies that carry keypoint sites or collision geoms, with all their ancestors, in
-    MuJoCo's order (parents first), as a static ``kernels.fk.Tree``; and the body-id -> tree
-    index map."""
-    needed = set()
-    for body in [int(model.site_bodyid[s]) for s in site_ids] + [
-        int(model.geom_bodyid[g]) for g in geoms
-    ]:
-        while body > 0:
-            needed.add(body)
-            body = int(model.body_parentid[body])
-    index, bodies = {}, []
-    for b in sorted(needed):
-        joints = tuple(
-            fk.Joint(
-                kind=int(model.jnt_type[j]),
-                axis=model.jnt_axis[j].copy(),
-                anchor=model.jnt_pos[j].copy(),
-                qpos_index=int(model.jnt_qposadr[j]),
-                qpos0=float(model.qpos0[model.jnt_qposadr[j]]),
-            )
-            for j in range(model.body_jntadr[b], model.body_jntadr[b] + model.body_jntnum[b])
-        )
-        parent = int(model.body_parentid[b])
-        bodies.append(
-            fk.Body(
-                parent=index.get(parent, -1),
-                pos=model.body_pos[b].copy(),
-                rot=_quat_to_mat(model.body_quat[b]),
-                joints=joints,
-            )
-        )
-        index[b] = len(bodies) - 1
-    return fk.Tree(tuple(bodies)), index
-
-
-def _segments(model, tree_index, geom: np.ndarray, local: np.ndarray) -> tuple:
-    """Points fixed in geom frames as (tree body, (n, 3) body-frame points) runs."""
-    body = np.array([model.geom_bodyid[g] for g in geom])
-    p_body = np.empty_like(local)
-    for g in np.unique(geom):
-        m = geom == g
-        p_body[m] = model.geom_pos[g] + local[m] @ _quat_to_mat(model.geom_quat[g]).T
-    starts = np.flatnonzero(np.r_[True, body[1:] != body[:-1]])
-    ends = np.r_[starts[1:], len(body)]
-    return tuple(
-        (tree_index[int(body[a])], p_body[a:b].astype(np.float32))
-        for a, b in zip(starts, ends, strict=True)
-    )
-
-
-def _quat_to_mat(quat: np.ndarray) -> np.ndarray:
-    mat = np.zeros(9)
-    mujoco.mju_quat2Mat(mat, quat / np.linalg.norm(quat))
-    return mat.reshape(3, 3)
-
-
-def _kinematic_copy(model: mujoco.MjModel) -> mujoco.MjModel:
-    """A copy with contacts off: only kinematics run on device, and MJX rejects some pairs."""
-    kin = copy.deepcopy(model)
-    kin.geom_contype[:] = 0
-    kin.geom_conaffinity[:] = 0
-    return kin
-
-
-def _check_joint_types(model: mujoco.MjModel) -> None:
-    for j in range(model.njnt):
-        if int(model.jnt_type[j]) not in (
-            int(mujoco.mjtJoint.mjJNT_HINGE),
-            int(mujoco.mjtJoint.mjJNT_SLIDE),
-        ):
-            kind = mujoco.mjtJoint(model.jnt_type[j]).name
-            raise NotImplementedError(
-                f"joint {model.joint(j).name!r} has type {kind}: only hinge and slide joints are "
-                f"supported (the root freejoint is replaced by planar base joints)"
-            )
-
-
-def _check_names(field: str, names: Sequence[str], known: Sequence[str]) -> None:
-    missing = [n for n in names if n not in known]
-    if missing:
-        raise ValueError(f"{field}: {missing} not found in the model; it has {list(known)}")
-
-
-def _home_key(model: mujoco.MjModel) -> int:
-    names = [model.key(k).name for k in range(model.nkey)]
-    return names.index("home") if "home" in names else 0
-
-
-def _arm_groups(model: mujoco.MjModel, arm_jids: Sequence[int], site_ids) -> tuple:
-    """Partition the arm joints (indices into q) by the first keypoint site they move."""
-    groups, taken = [], set()
-    for site in site_ids:
-        chain, body = set(), int(model.site_bodyid[site])
-        while body > 0:
-            chain.update(np.flatnonzero(model.jnt_bodyid == body).tolist())
-            body = int(model.body_parentid[body])
-        group = [3 + i for i, j in enumerate(arm_jids) if j in chain and j not in taken]
-        taken.update(arm_jids[i - 3] for i in group)
-        groups.append(tuple(group))
-    rest = tuple(3 + i for i, j in enumerate(arm_jids) if j not in taken)
-    return tuple(g for g in (*groups, rest) if g)
-
-
-def _collision_geoms(model: mujoco.MjModel) -> np.ndarray:
-    """Geoms MuJoCo would collide, on moving bodies, of a type we can sample a surface of."""
-    keep = []
-    for g in range(model.ngeom):
-        if model.geom_bodyid[g] == 0 or not (model.geom_contype[g] or model.geom_conaffinity[g]):
-            continue
-        if _geom_mesh(model, g) is None:
-            log.warning("skipping geom %r of unsupported type for query points", model.geom(g).name)
-            continue
-        keep.append(g)
-    if not keep:
-        raise ValueError("the robot has no collision geoms (contype/conaffinity non-zero)")
-    return np.array(keep, dtype=np.int32)
-
-
-def _geom_mesh(model: mujoco.MjModel, g: int) -> trimesh.Trimesh | None:
-    """The surface of geom ``g`` as a triangle mesh in the geom frame."""
-    import trimesh
-
-    t, size = int(model.geom_type[g]), model.geom_size[g]
-    gt = _GeomType
-    if t == gt.BOX:
-        return trimesh.creation.box(extents=2 * size)
-    if t == gt.SPHERE:
-        return trimesh.creation.icosphere(subdivisions=3, radius=size[0])
-    if t == gt.ELLIPSOID:
-        mesh = trimesh.creation.icosphere(subdivisions=3, radius=1.0)
-        mesh.apply_scale(size)
-        return mesh
-    if t == gt.CAPSULE:
-        return trimesh.creation.capsule(height=2 * size[1], radius=size[0], count=[32, 32])
-    if t == gt.CYLINDER:
-        return trimesh.creation.cylinder(radius=size[0], height=2 * size[1], sections=64)
-    if t == gt.MESH:
-        mid = model.geom_dataid[g]
-        v0, nv = model.mesh_vertadr[mid], model.mesh_vertnum[mid]
-        f0, nf = model.mesh_faceadr[mid], model.mesh_facenum[mid]
-        return trimesh.Trimesh(model.mesh_vert[v0 : v0 + nv], model.mesh_face[f0 : f0 + nf])
-    return None
-
-
-def _surface_points(model, geoms: np.ndarray, n: int, seed: int):
-    """Spread n points evenly over the geoms' surfaces.
-
-    Returns (n,) geom index, (n, 3) geom-frame points and (n,) covering radii: every point of a
-    dense area-weighted sample of the surface lies within its nearest chosen point's radius, so
-    a clearance of eps0 + radius at every chosen point means eps0 for the whole surface (the
-    distance to the scene is 1-Lipschitz).
-    """
-    import trimesh
-
-    meshes = [_geom_mesh(model, int(g)) for g in geoms]
-    counts = _allocate(np.array([m.area for m in meshes]), n)
-    geom_idx, local, radii = [], [], []
-    for k, (g, mesh, c) in enumerate(zip(geoms, meshes, counts, strict=True)):
-        if c == 0:
-            continue
-        dense, _ = trimesh.sample.sample_surface(mesh, 24 * c, seed=seed * 1000 + k)
-        chosen, radius = _farthest_points(np.asarray(dense), c)
-        local.append(chosen)
-        radii.append(radius)
-        geom_idx.append(np.full(c, g, dtype=np.int32))
-    return (
-        np.concatenate(geom_idx),
-        np.concatenate(local).astype(np.float32),
-        np.concatenate(radii).astype(np.float32),
-    )
-
-
-def _allocate(area: np.ndarray, n: int) -> np.ndarray:
-    """Split n points over geoms by area (largest remainder), at least one per geom if n allows."""
-    share = area / area.sum() * n
-    counts = np.floor(share).astype(int)
-    if n >= len(area):
-        counts = np.maximum(counts, 1)
-    while counts.sum() > n:
-        counts[np.argmax(counts)] -= 1
-    order = np.argsort(-(share - np.floor(share)), kind="stable")
-    for i in order[: n - counts.sum()]:
-        counts[i] += 1
-    return counts
-
-
-def _farthest_points(points: np.ndarray, k: int) -> tuple[np.ndarray, np.ndarray]:
-    """k of ``points`` (M, 3) by farthest-point sampling from the first, and each chosen
-    point's covering radius (the farthest of the points nearest to it)."""
-    chosen = [0]
-    dist = np.linalg.norm(points - points[0], axis=1)
-    owner = np.zeros(len(points), dtype=int)
-    for j in range(1, k):
-        i = int(np.argmax(dist))
-        chosen.append(i)
-        d = np.linalg.norm(points - points[i], axis=1)
-        owner = np.where(d < dist, j, owner)
-        dist = np.minimum(dist, d)
-    radius = np.zeros(k)
-    np.maximum.at(radius, owner, dist)
-    return points[chosen], radius

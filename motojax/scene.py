@@ -8,7 +8,7 @@ anywhere in the grid; an EDT first snaps every point to its voxel, which adds up
 diagonal of error and makes thin sheets one voxel thick. With a truncation the queries stay
 cheap: values are clipped at ``far`` = truncation, ``distance_upper_bound`` prunes the search,
 and voxels that a coarse occupancy EDT proves to be beyond the truncation are not queried at
-all (measured: a KD query of a far voxel costs about as much as a near one).
+all (a KD query of a far voxel costs about as much as a near one).
 
 The grid spans the points' bounding box (or ``bounds``) padded by the truncation, so a point
 outside the grid is genuinely at least ``far`` from the scene, which is what
@@ -33,6 +33,7 @@ import numpy as np
 
 from motojax import _cache
 from motojax._validate import finite as _finite
+from motojax._validate import count as _positive_int
 from motojax._validate import positive as _positive
 from motojax.kernels import field as field_lib
 
@@ -42,7 +43,7 @@ _sample = jax.jit(field_lib.sample)
 
 _DEFAULT_VOXEL = 0.02
 _QUERY_CHUNK = 1 << 20  # voxels per KD-tree query slab: at most ~70 MB of temporaries
-_LEAF_SIZE = 64  # measured ~1.5x faster than 16 on planar (scanned-surface) clouds
+_LEAF_SIZE = 64  # larger leaves suit planar (scanned-surface) clouds
 _BLOCK = 2  # voxels per cell edge of the far-voxel mask
 _MESH_SEED = 0  # surface sampling of mesh files is deterministic
 _MESH_MIN_POINTS = 10_000
@@ -119,8 +120,9 @@ class Scene:
 
     @classmethod
     def from_file(cls, path: str | os.PathLike, **from_points_kwargs: Any) -> Scene:
-        """Load ``.ply``/``.pcd`` (open3d), ``.xyz``/``.npy`` (numpy) or a mesh
-        (``.obj .stl .glb .gltf``, trimesh; ``.ply`` with faces too) and call ``from_points``.
+        """Load ``.ply`` (trimesh), ``.pcd`` (open3d: the ``[io]`` extra), ``.xyz``/``.npy``
+        (numpy) or a mesh (``.obj .stl .glb .gltf``, trimesh; ``.ply`` with faces too) and call
+        ``from_points``.
 
         Meshes are surface-sampled with about 4 points per voxel face area (at least 10,000,
         fixed seed). Raises ValueError naming the path for a missing, unreadable, empty or
@@ -259,12 +261,6 @@ class Scene:
 
 
 # -------------------------------------------------------------------- validation
-
-
-def _positive_int(name: str, value: Any) -> int:
-    if isinstance(value, bool) or not isinstance(value, int | np.integer) or value < 1:
-        raise ValueError(f"{name} must be a positive integer, got {value!r}")
-    return int(value)
 
 
 def _clean_points(points: Any) -> np.ndarray:
@@ -504,14 +500,15 @@ def _read_points(path: str, voxel_size: float) -> np.ndarray:
 
 
 def _read_ply(path: str, voxel_size: float) -> np.ndarray:
-    """Point-cloud PLY, or a mesh PLY (faces in the header) sampled on its surface."""
-    import open3d as o3d
+    """Point-cloud PLY, or a mesh PLY (faces in the header) sampled on its surface (trimesh:
+    no open3d needed)."""
+    import trimesh
 
-    with o3d.utility.VerbosityContextManager(o3d.utility.VerbosityLevel.Error):
-        if _ply_has_faces(path):
-            m = o3d.io.read_triangle_mesh(path)
-            return _sample_mesh(np.asarray(m.vertices), np.asarray(m.triangles), voxel_size)
-        return np.asarray(o3d.io.read_point_cloud(path).points, dtype=np.float32)
+    if _ply_has_faces(path):
+        m = trimesh.load(path, force="mesh")
+        return _sample_mesh(np.asarray(m.vertices), np.asarray(m.faces), voxel_size)
+    cloud = trimesh.load(path)
+    return np.asarray(getattr(cloud, "vertices", np.zeros((0, 3))), dtype=np.float32)
 
 
 def _ply_has_faces(path: str) -> bool:
@@ -529,8 +526,19 @@ def _ply_has_faces(path: str) -> bool:
     raise ValueError(f"{path}: PLY header has no end_header")
 
 
+def _open3d():
+    """open3d, or an ImportError saying how to get it (the ``[io]`` extra)."""
+    try:
+        import open3d
+    except ImportError as err:
+        raise ImportError(
+            f"this needs open3d ({err}); install it with: pip install 'motojax[io]'"
+        ) from None
+    return open3d
+
+
 def _read_pcd(path: str, voxel_size: float) -> np.ndarray:
-    import open3d as o3d
+    o3d = _open3d()
 
     with o3d.utility.VerbosityContextManager(o3d.utility.VerbosityLevel.Error):
         return np.asarray(o3d.io.read_point_cloud(path).points, dtype=np.float32)
@@ -647,7 +655,7 @@ def _back_project(
     stride: int,
 ) -> np.ndarray:
     """(P, 3) float32 world points of the valid pixels of one depth image ``raw`` (H, W)."""
-    import open3d as o3d
+    o3d = _open3d()
 
     depth_m = raw.astype(np.float32) / np.float32(depth_scale)
     valid = np.isfinite(depth_m) & (depth_m > 0.0) & (depth_m <= depth_trunc)

@@ -22,6 +22,7 @@ import matplotlib
 import mujoco
 import numpy as np
 import trimesh
+from matplotlib.collections import PathCollection
 from matplotlib.colors import LogNorm
 from matplotlib.figure import Figure
 from matplotlib.patches import Circle, Patch, Polygon, Wedge
@@ -37,6 +38,20 @@ MAX_PLOT_POINTS = 30_000
 _DPI = 120
 _PAD = 0.8  # metres of scene shown around the robot, target and trajectory
 _MAX_ARROWS = 12
+_ARROW_SPACING = 0.25  # metres of base path between heading arrows (closer ones pile up)
+_LINK_COLOURS = (
+    "tab:purple",
+    "tab:green",
+    "tab:orange",
+    "tab:brown",
+    "tab:olive",
+    "tab:cyan",
+    "tab:pink",
+    "gold",
+    "navy",
+    "lime",
+)  # not the target's red or the scene's grey
+_POSITION_WORDS = {"low", "mid", "high", "side", "top", "front", "back"}  # target-name suffixes
 _SIDE_SLAB = 0.15  # scene points within this distance of the side-view plane are drawn
 _GEOM = {
     name: int(getattr(mujoco.mjtGeom, f"mjGEOM_{name.upper()}"))
@@ -150,7 +165,8 @@ def _finish(fig: Figure, path: str | os.PathLike | None) -> Figure:
 
 
 def _draw_robot(ax, pose: Pose, arm: int, colour: str, label: str, dashed: bool = False) -> None:
-    """Footprint outline, base centre and the base-to-keypoint line of one pose."""
+    """Footprint outline, base centre and the base-to-keypoint line (the arm direction) of one
+    pose; ``label`` names the footprint and the line in the legend."""
     style = "--" if dashed else "-"
     ax.add_patch(
         Polygon(pose.footprint, closed=True, fill=not dashed, facecolor=colour, alpha=0.25)
@@ -161,22 +177,90 @@ def _draw_robot(ax, pose: Pose, arm: int, colour: str, label: str, dashed: bool 
     ax.plot(*kp[:2], "o", color=colour, ms=5)
 
 
-def _draw_trajectory(ax, trajectory: np.ndarray) -> None:
-    """Base path (x, y) with yaw arrows at up to ``_MAX_ARROWS`` waypoints."""
+def _draw_trajectory(ax, trajectory: np.ndarray, dock_colour: str) -> None:
+    """Base path (x, y) with heading (yaw) arrows along it, at most ``_MAX_ARROWS`` and at least
+    ``_ARROW_SPACING`` apart, and one arrow at the docking pose."""
     ax.plot(trajectory[:, 0], trajectory[:, 1], ".-", color="0.2", lw=1, ms=3, label="base path")
-    step = max(1, len(trajectory) // _MAX_ARROWS)
-    t = trajectory[::step]
-    ax.quiver(
-        t[:, 0],
-        t[:, 1],
-        np.cos(t[:, 2]),
-        np.sin(t[:, 2]),
-        color="0.2",
-        angles="xy",
-        scale_units="xy",
-        scale=6.0,
-        width=0.004,
-    )
+    along = _arrow_waypoints(trajectory[:, :2])
+    for t, colour, label in (
+        (trajectory[along], "0.2", "base heading (yaw)"),
+        (trajectory[-1:], dock_colour, "docking heading (yaw)"),
+    ):
+        if len(t):
+            ax.quiver(
+                t[:, 0],
+                t[:, 1],
+                np.cos(t[:, 2]),
+                np.sin(t[:, 2]),
+                color=colour,
+                angles="xy",
+                scale_units="xy",
+                scale=4.0,
+                width=0.005,
+                zorder=4,
+                label=label,
+            )
+
+
+def _arrow_waypoints(xy: np.ndarray) -> np.ndarray:
+    """Indices of the waypoints ``xy`` (T+1, 2) that get a heading arrow: the first, then each
+    one at least ``_ARROW_SPACING`` (and 1/_MAX_ARROWS of the path) past the previous arrow and
+    as far from the last waypoint, which gets its own arrow."""
+    length = float(np.sum(np.linalg.norm(np.diff(xy, axis=0), axis=1)))
+    spacing = max(_ARROW_SPACING, length / _MAX_ARROWS)
+    picked = []
+    for i in range(len(xy) - 1):
+        if np.linalg.norm(xy[i] - xy[-1]) < spacing:
+            continue
+        if not picked or np.linalg.norm(xy[i] - xy[picked[-1]]) >= spacing:
+            picked.append(i)
+    return np.asarray(picked, dtype=int)
+
+
+def _draw_scene(fig, ax, scene: Any, lo: np.ndarray, hi: np.ndarray) -> None:
+    """Scene points in the window coloured by height, and the names of the scene's objects
+    where it has them (a ProceduralScene's target names)."""
+    pts = _subsample(_in_window(_scene_points(scene), lo, hi))
+    sc = ax.scatter(pts[:, 0], pts[:, 1], c=pts[:, 2], s=1, cmap="viridis", linewidths=0)
+    fig.colorbar(sc, ax=ax, label="scene height z (m)", shrink=0.8)
+    ax.scatter([], [], s=8, color=matplotlib.colormaps["viridis"](0.6), label="scene points")
+    labels = {n: xy for n, xy in _object_labels(scene).items() if np.all((xy >= lo) & (xy <= hi))}
+    placed: list[np.ndarray] = []
+    span = float(np.max(hi - lo))
+    for name, xy in labels.items():
+        ax.plot(*xy, ".", color="0.1", ms=3, zorder=6)
+        lift = 0  # lines of text this label moves down so it does not cover a neighbour
+        while any(
+            abs(xy[0] - p[0]) < 0.16 * span and abs(xy[1] - 0.03 * span * lift - p[1]) < 0.03 * span
+            for p in placed
+        ):
+            lift += 1
+        placed.append(xy - [0.0, 0.03 * span * lift])
+        ax.annotate(
+            name.replace("_", " "),
+            xy,
+            xytext=(0, 5 - 9 * lift),
+            textcoords="offset points",
+            fontsize=7,
+            color="0.1",
+            ha="center",
+            va="bottom",
+            bbox={"boxstyle": "round,pad=0.15", "fc": "white", "ec": "none", "alpha": 0.75},
+            zorder=6,
+        )
+
+
+def _object_labels(scene: Any) -> dict[str, np.ndarray]:
+    """{object name: (2,) xy} from the scene's named targets (``fridge_handle_low`` and
+    ``fridge_handle_high`` are both on ``fridge_handle``); {} when the scene names none."""
+    names, targets = getattr(scene, "target_names", None), getattr(scene, "targets", None)
+    if not names or targets is None:
+        return {}
+    groups: dict[str, list[np.ndarray]] = {}
+    for name, p in zip(names, np.asarray(targets, dtype=np.float64), strict=True):
+        head, _, tail = name.rpartition("_")
+        groups.setdefault(head if head and tail in _POSITION_WORDS else name, []).append(p[:2])
+    return {name: np.mean(xy, axis=0) for name, xy in groups.items()}
 
 
 def _draw_annulus(ax, centre: np.ndarray, r_min: float, r_max: float) -> None:
@@ -211,10 +295,12 @@ def plot_topdown(
     """Top-down view of a docking result.
 
     Scene points (``scene``: a Scene, a ProceduralScene or (N, 3) points; at most 30k drawn,
-    coloured by height), the target, the robot's base footprint and base-to-keypoint arm line at
+    coloured by height; a ProceduralScene's objects are named), the target, the robot's base
+    footprint and its arm direction (a line from the base centre to the arm keypoint) at
     ``start`` (dof,) (default: the first trajectory waypoint) and at the docking pose, the base
-    trajectory with yaw arrows, and the reach annulus ``config.margin_bounds(robot)`` around
-    the docking base centre. Returns the Figure; saves it to ``path`` when given.
+    path with heading (yaw) arrows and one arrow at the docking pose, and the reach annulus
+    ``config.margin_bounds(robot)`` around the docking base centre. Returns the Figure; saves
+    it to ``path`` when given.
     """
     config = config or SolverConfig()
     start = result.trajectory[0] if start is None else np.asarray(start, dtype=np.float64)
@@ -224,14 +310,13 @@ def plot_topdown(
     lo, hi = _window(
         result.trajectory[:, :2], result.target[:2], at_start.footprint, pad=max(_PAD, r_max)
     )
-    pts = _subsample(_in_window(_scene_points(scene), lo, hi))
-    fig, ax = _figure()
-    sc = ax.scatter(pts[:, 0], pts[:, 1], c=pts[:, 2], s=1, cmap="viridis", linewidths=0)
-    fig.colorbar(sc, ax=ax, label="scene height z (m)", shrink=0.8)
+    fig, ax = _figure(7.0, 7.4)
+    _draw_scene(fig, ax, scene, lo, hi)
     _draw_annulus(ax, docked.base, r_min, r_max)
-    _draw_trajectory(ax, result.trajectory)
-    _draw_robot(ax, at_start, arm, "0.45", "start", dashed=True)
-    _draw_robot(ax, docked, arm, "tab:blue" if result.feasible else "tab:red", "docking pose")
+    colour = "tab:blue" if result.feasible else "tab:red"
+    _draw_trajectory(ax, result.trajectory, colour)
+    _draw_robot(ax, at_start, arm, "0.45", "start: footprint, arm direction", dashed=True)
+    _draw_robot(ax, docked, arm, colour, "docking pose: footprint, arm direction")
     ax.plot(*result.target[:2], "*", color="red", ms=16, mec="k", label="target", zorder=5)
     for i, alt in enumerate(result.alternatives):  # other feasible docking poses
         ax.plot(
@@ -246,7 +331,7 @@ def plot_topdown(
     ax.set(xlim=(lo[0], hi[0]), ylim=(lo[1], hi[1]), xlabel="x (m)", ylabel="y (m)")
     ax.set_aspect("equal")
     ax.set_title(_title(result), fontsize=10)
-    ax.legend(loc="upper right", fontsize=8, framealpha=0.8)
+    ax.legend(loc="upper center", bbox_to_anchor=(0.5, -0.1), ncols=2, fontsize=7, frameon=False)
     return _finish(fig, path)
 
 
@@ -259,8 +344,10 @@ def plot_side(
     """Side view of the docking pose in the vertical plane through the base centre along the
     arm (base centre to keypoint, horizontally).
 
-    Robot check points are drawn by their distance along that direction (s) and height (z);
-    scene points within 0.15 m of the plane are drawn behind them. Returns the Figure.
+    Robot check points are drawn by their distance along that direction (s) and height (z),
+    coloured by the robot link (body) they lie on; the scene points within 0.15 m of that plane
+    (a slab of the scene, so objects beside the arm do not hide it) are drawn behind them in
+    grey. Returns the Figure.
     """
     pose = robot_pose(robot, result.q)
     arm = robot.arm_names.index(result.arm_name)
@@ -281,17 +368,32 @@ def plot_side(
         s_lo, s_hi = robot_sz[:, 0].min() - _PAD, robot_sz[:, 0].max() + _PAD
         sz = project(pts[near])
         sz = _subsample(sz[(sz[:, 0] > s_lo) & (sz[:, 0] < s_hi)])
-        ax.scatter(sz[:, 0], sz[:, 1], s=2, color="0.55", linewidths=0, label="scene (slab)")
-    geoms = robot.check_geom
-    ax.scatter(robot_sz[:, 0], robot_sz[:, 1], c=geoms, cmap="tab20", s=3, label="robot")
+        slab = f"scene within {_SIDE_SLAB:.2f} m of this plane"
+        ax.scatter(sz[:, 0], sz[:, 1], s=2, color="0.55", linewidths=0, label=slab)
+    _draw_links(ax, robot, robot_sz)
     ax.axhline(0.0, color="k", lw=1)
     ax.plot(*project(result.target), "*", color="red", ms=16, mec="k", label="target")
     ax.plot(*project(pose.keypoints[arm]), "o", color="tab:blue", ms=6, label="arm keypoint")
     ax.set(xlabel="along the arm from the base centre (m)", ylabel="z (m)")
     ax.set_aspect("equal")
     ax.set_title(_title(result), fontsize=10)
-    ax.legend(loc="upper left", fontsize=8, framealpha=0.8)
+    legend = ax.legend(loc="upper left", bbox_to_anchor=(1.01, 1.0), fontsize=7, frameon=False)
+    for handle in legend.legend_handles:  # scatter dots legible in the legend
+        if isinstance(handle, PathCollection):
+            handle.set_sizes([12.0])
     return _finish(fig, path)
+
+
+def _draw_links(ax, robot: Robot, robot_sz: np.ndarray) -> None:
+    """The robot's check points (N, 2) in the side plane, one colour and legend entry per link
+    (the body carrying the geom)."""
+    model = robot.model
+    bodies = model.geom_bodyid[robot.check_geom]
+    for i, body in enumerate(np.unique(bodies)):
+        on = bodies == body
+        name = model.body(int(body)).name or f"body {body}"
+        colour = _LINK_COLOURS[i % len(_LINK_COLOURS)]
+        ax.scatter(*robot_sz[on].T, s=3, color=colour, linewidths=0, label=f"link {name}")
 
 
 class HeatMap(NamedTuple):

@@ -1,11 +1,30 @@
 """Shared, session-scoped fixtures: robots and compiled functions are built once per test run,
-because MJX compiles slowly on a CPU."""
+because MJX compiles slowly on a CPU.
 
-import jax
-import numpy as np
-import pytest
+The tests never touch the user's motojax cache: ``MOTOJAX_CACHE_DIR`` points at a temporary
+folder, set here before motojax is imported (``motojax._cache`` reads it at import) and removed
+when the run ends; subprocesses inherit it. ``MOTOJAX_TEST_CACHE_DIR=<folder>`` keeps one
+folder of your choice between runs instead (it is not removed).
+"""
 
-import motojax as mj
+import os
+import shutil
+import tempfile
+
+_KEPT = os.environ.get("MOTOJAX_TEST_CACHE_DIR")
+TEST_CACHE_DIR = _KEPT or tempfile.mkdtemp(prefix="motojax-test-cache-")
+os.environ["MOTOJAX_CACHE_DIR"] = TEST_CACHE_DIR
+
+import jax  # noqa: E402
+import numpy as np  # noqa: E402
+import pytest  # noqa: E402
+
+import motojax as mj  # noqa: E402
+
+
+def pytest_unconfigure(config):
+    if not _KEPT:
+        shutil.rmtree(TEST_CACHE_DIR, ignore_errors=True)
 
 
 @pytest.fixture(scope="session")

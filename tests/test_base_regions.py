@@ -64,7 +64,7 @@ def test_report_and_alternatives(stretch):
     rep = res.report
     assert set(rep) == {"reach_error", "clearance", "radius", "base_region", "joint_limits"}
     assert rep["reach_error"]["value"] == pytest.approx(res.reach_error)
-    assert rep["clearance"]["margin"] == pytest.approx(res.clearance - config.eps0)
+    assert rep["clearance"]["margin"] == pytest.approx(res.clearance - config.min_clearance)
     assert rep["clearance"]["geom"] in stretch.geom_names
     assert res.feasible == all(c["ok"] for c in rep.values())
     bases = [res.base[:2]] if res.feasible else []

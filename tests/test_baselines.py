@@ -99,7 +99,7 @@ def test_naive_standoff_at_radius_facing_target(stretch, fridge):
     assert r.stats["standoff"] == pytest.approx(0.5 * (r_min + r_max))
     assert math.isfinite(r.cost) and r.stats["evaluations"] > 0
     if r.stats["base_clear"]:
-        assert r.stats["base_clearance"] >= mj.SolverConfig().eps0
+        assert r.stats["base_clearance"] >= mj.SolverConfig().min_clearance
 
 
 def test_naive_standoff_custom_radius_and_deterministic(stretch, fridge):

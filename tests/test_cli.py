@@ -1,19 +1,24 @@
-"""The ``motojax`` command line: one real ``solve`` in a subprocess (it compiles, ~1-2 min), the
-demo in-process on the session robot (its program is shared with test_viz), and argument errors,
-which end before anything compiles."""
+"""The ``motojax`` command line: the demo in-process on the session robot (its program is shared
+with test_viz and stored in the test cache), two ``solve`` subprocesses on the scene file it
+writes (they load that program: a feasible re-solve exits 0, an unreachable target 1), the
+report rows, and argument errors, which end before anything compiles (exit 2)."""
 
 import json
 import os
+import shlex
 import subprocess
 import sys
+import tempfile
 from pathlib import Path
+from types import SimpleNamespace
 
+import jax
 import numpy as np
 import pytest
 import trimesh
 
 import motojax as mj
-from motojax import cli
+from motojax import _cache, cli
 
 REPO = Path(__file__).resolve().parents[1]
 
@@ -48,63 +53,151 @@ def room_ply(tmp_path_factory):
     return path, ps.targets[0]
 
 
-# ---------------------------------------------------------------------- the one real solve
+# ---------------------------------------------------------------------- demo, then solve its scene
 
 
-def test_solve_writes_json_plot_and_glb(room_ply, tmp_path, stretch):
-    path, target = room_ply
-    start = np.array([target[0] - 1.2, target[1] - 0.2, -0.5, 0.3, 0.1, 0.0])
+@pytest.fixture(scope="module")
+def demo_run(stretch, tmp_path_factory):
+    """The demo in-process on the session robot (its program is shared with test_viz and stored
+    in the test cache, where the subprocess solves below load it)."""
+    folder = tmp_path_factory.mktemp("demo")
+    result, table = cli.demo(stretch, folder, seed=0, verbose=False)
+    return folder, result, table
+
+
+def test_demo_in_process(stretch, demo_run):
+    folder, result, table = demo_run
+    data = json.loads((folder / "result.json").read_text())
+    assert data["target_name"] == cli.DEMO_TARGETS[0]
+    assert data["robot"] == "stretch" and len(data["q"]) == stretch.dof
+    assert (folder / "docking.png").stat().st_size > 10_000
+    scene = np.load(folder / cli.DEMO_SCENE_FILE)
+    np.testing.assert_array_equal(scene, mj.scenes.generate(cli.DEMO_SCENE, 0).points)
+    assert result.feasible, result.reason
+    assert "feasible" in table and "yes" in table
+    assert f"yaw {np.degrees(result.base[2]):.1f} deg" in table
+    assert "joint_lift" in table and " m  " in table
+
+
+def test_solve_reads_the_demo_scene(demo_run, tmp_path, stretch):
+    """The command the demo prints re-solves it from scene.npy (exit 0), with a start, a plot
+    and a GLB added."""
+    folder, demo_result, _ = demo_run
+    command = shlex.split(cli.solve_command(folder, stretch, demo_result, 0))
+    assert command[:2] == ["motojax", "solve"]
+    start = stretch.home()
     out, png, glb = tmp_path / "r.json", tmp_path / "r.png", tmp_path / "r.glb"
     proc = run_cli(
-        "solve", path, "--target", ",".join(map(str, target)), "--robot", "stretch",
-        "--start", ",".join(map(str, start)), "--out", out, "--plot", png, "--glb", glb,
-        timeout=900,
+        *command[1:], "--out", out, "--start", ",".join(map(str, start)), "--plot", png,
+        "--glb", glb, timeout=900,
     )  # fmt: skip
     assert proc.returncode == 0, proc.stderr
+    assert cli.COMPILE_NOTE in proc.stderr  # progress is on by default
     for key in ("base x, y, yaw", "reach error", "clearance", "margin radius", "feasible"):
         assert key in proc.stdout
+    assert " deg" in proc.stdout and "base region     none applied (" in proc.stdout
     data = json.loads(out.read_text())
     required = ("base", "arm", "q", "feasible", "reason", "reach_error", "clearance", "radius")
     for key in (*required, "terms", "trajectory", "stats"):
         assert key in data, key
-    assert isinstance(data["feasible"], bool) and isinstance(data["reason"], str)
+    assert data["feasible"] is True and data["reason"] == ""
     assert len(data["q"]) == stretch.dof and len(data["base"]) == 3
     assert data["q"] == data["base"] + data["arm"]
+    np.testing.assert_allclose(data["q"], demo_result.q, atol=0.02)  # about the demo's answer
     traj = np.asarray(data["trajectory"])
-    assert traj.ndim == 2 and traj.shape[1] == stretch.dof
-    assert traj.shape[0] == mj.SolverConfig().trajectory_steps + 1
+    assert traj.shape == (mj.SolverConfig().trajectory_steps + 1, stretch.dof)
     np.testing.assert_allclose(traj[0], start, atol=1e-5)
-    tol = mj.SolverConfig().reach_tol
-    if data["feasible"]:
-        assert data["reach_error"] <= tol and data["reason"] == ""
-    else:
-        assert data["reason"]
     assert set(data["terms"]) >= {"keypoint", "collision", "smoothness", "margin"}
-    assert data["stats"]["compile_seconds"] > 0
     assert png.stat().st_size > 10_000
     reloaded = trimesh.load(glb)
     assert any(name.startswith("robot_") for name in reloaded.geometry)
 
 
-# ---------------------------------------------------------------------- demo, in-process
+def test_unreachable_target_exits_1(demo_run, tmp_path):
+    folder, _, _ = demo_run
+    out = tmp_path / "r.json"
+    scene = folder / cli.DEMO_SCENE_FILE
+    proc = run_cli("-q", "solve", scene, "--target", "0.9,1.16,3.0", "--out", out, timeout=900)
+    assert proc.returncode == 1, proc.stderr
+    assert "feasible        NO: " in proc.stdout
+    assert "motojax: infeasible: " in proc.stderr
+    assert "solving" not in proc.stderr  # --quiet
+    data = json.loads(out.read_text())
+    assert data["feasible"] is False and data["reason"]
 
 
-def test_demo_in_process(stretch, tmp_path):
-    result, table = cli.demo(stretch, tmp_path / "demo", seed=0)
-    data = json.loads((tmp_path / "demo" / "result.json").read_text())
-    assert data["target_name"] == cli.DEMO_TARGETS[0]
-    assert data["robot"] == "stretch" and len(data["q"]) == stretch.dof
-    assert (tmp_path / "demo" / "docking.png").stat().st_size > 10_000
-    assert result.feasible, result.reason
-    assert "feasible" in table and "yes" in table
+def test_tests_use_a_temporary_cache(demo_run):
+    root = _cache.cache_root()
+    assert root is not None and root == Path(os.environ["MOTOJAX_CACHE_DIR"])
+    assert not root.resolve().is_relative_to(_cache.default_cache_dir().resolve())
+    if not os.environ.get("MOTOJAX_TEST_CACHE_DIR"):
+        assert root.resolve().is_relative_to(Path(tempfile.gettempdir()).resolve())
+    assert Path(jax.config.jax_compilation_cache_dir).resolve().is_relative_to(root.resolve())
+    assert any((root / "programs").iterdir())  # the demo's program was stored there
 
 
-@pytest.mark.slow
-def test_demo_subprocess(tmp_path):
-    proc = run_cli("demo", "--out", tmp_path, timeout=900)
+def test_demo_runs_without_open3d(demo_run, tmp_path):
+    """``motojax demo`` in a fresh process where ``import open3d`` fails (open3d is the
+    optional ``io`` extra); it loads the program demo_run stored in the test cache."""
+    code = (
+        "import sys; sys.modules['open3d'] = None; from motojax import cli; "
+        f"sys.exit(cli.main(['demo', '--out', {str(tmp_path)!r}]))"
+    )
+    proc = subprocess.run(
+        [sys.executable, "-c", code], capture_output=True, text=True, timeout=900, env=_env()
+    )
     assert proc.returncode == 0, proc.stderr
     assert cli.COMPILE_NOTE in proc.stderr
-    assert (tmp_path / "result.json").is_file() and (tmp_path / "docking.png").is_file()
+    for name in ("result.json", "docking.png", cli.DEMO_SCENE_FILE):
+        assert (tmp_path / name).is_file(), name
+    assert f"motojax solve {tmp_path / cli.DEMO_SCENE_FILE} --target=" in proc.stdout
+
+
+# ---------------------------------------------------------------------- help and report rows
+
+
+def test_demo_help_lists_the_targets():
+    proc = run_cli("demo", "--help")
+    assert proc.returncode == 0
+    text = " ".join(proc.stdout.split())
+    for name in mj.scenes.generate(cli.DEMO_SCENE, 0).target_names:
+        assert name in text
+    assert f"(default: {cli.DEMO_TARGETS[0]})" in text
+
+
+def test_solve_help_documents_the_exit_status():
+    proc = run_cli("solve", "--help")
+    assert proc.returncode == 0
+    assert "1 solved but infeasible" in " ".join(proc.stdout.split())
+
+
+def _region_case(floor: int, applied=None, ok=True, base=(0.0, 0.0, 0.0), region=None):
+    rng = np.random.default_rng(0)
+    points = rng.uniform([-2, -1, 0.1], [2, 1.9, 1.0], size=(500, 3))
+    floor_points = rng.uniform([-2, -1, 0], [2, 1.9, 0.01], size=(floor, 3))
+    scene = SimpleNamespace(points=points, floor_points=floor_points)
+    row = {"value": 0.0 if ok else 0.12, "ok": ok}
+    if applied is not None:
+        row["applied"] = applied
+    result = SimpleNamespace(report={"base_region": row}, base=np.asarray(base))
+    return scene, SimpleNamespace(base_region=region), result
+
+
+@pytest.mark.parametrize(
+    "case, expected",
+    [
+        (dict(floor=968, applied=False, base=(9.0, 0.5, 0.0)),
+         "none applied (the scan has too little floor: 968 floor points); base 7.00 m outside "
+         "the scanned area"),
+        (dict(floor=0, applied=False), "none applied (the scan has no floor points)"),
+        (dict(floor=0, applied=False, region="anywhere"), "none applied (base_region='anywhere')"),
+        (dict(floor=0), "none applied (the scan has no floor points)"),  # resolved here
+        (dict(floor=968, applied=True), "inside"),
+        (dict(floor=968, applied=True, ok=False), "12.0 cm outside"),
+    ],
+)  # fmt: skip
+def test_region_line(case, expected):
+    assert cli.region_line(*_region_case(**case)) == expected
 
 
 # ---------------------------------------------------------------------- argument errors

@@ -17,15 +17,14 @@ SMALL = dict(
     proposals_per_chain=16,
     max_steps=6,
     trajectory_steps=4,
-    local_chains=2,
-    local_steps=5,
+    anneal=mj.AnnealConfig(**{**vars(mj.SolverConfig().anneal), "local_chains": 2, "local_steps": 5}),
 )
 
 QUICK = dict(
     num_chains=16,
     proposals_per_chain=32,
     max_steps=20,
-    local_steps=0,
+    anneal=mj.AnnealConfig(**{**vars(mj.SolverConfig().anneal), "local_steps": 0}),
     trajectory_steps=4,
     waypoint_proposals=32,
 )
@@ -157,3 +156,19 @@ def test_world_field_is_a_window_of_the_scene_field(stretch, worlds):
         p = rng.uniform(low, high, (5000, 3))
         got = np.asarray(field_lib.sample(crop, p))
         np.testing.assert_allclose(got, np.asarray(scene.distance(p)), atol=1e-5)
+
+
+def test_a_new_scene_does_not_compile_again(stretch):
+    """The program's shapes follow the robot, the config and the voxel size, not the scene's
+    extent: single solves in five scenes of different sizes share one program."""
+    config = mj.SolverConfig(**SMALL)
+    extents, before = set(), None
+    for i, fam in enumerate(("kitchen", "fridge", "shelf", "counter_wall", "table_room")):
+        ps = scenes.generate(fam, 10 + i)
+        scene = mj.Scene.from_points(ps.points, voxel_size=0.04)
+        extents.add(scene.grid_shape)
+        mj.solve(stretch, scene, mj.DockingProblem(ps.targets[0]), config, seed=i)
+        count = solver.compile_count(stretch) + _cache.loaded_count(stretch)
+        before = count if before is None else before
+        assert count == before, (fam, scene.grid_shape)
+    assert len(extents) >= 3  # the scenes' own grids really differ

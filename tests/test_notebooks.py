@@ -1,5 +1,6 @@
-"""The notebooks execute top to bottom (nbclient, python3 kernel) and are committed without
-outputs. 02 compiles two docking programs (with and without its cost term): marked slow."""
+"""The notebooks execute top to bottom (nbclient, python3 kernel) and are committed executed,
+outputs kept (``python notebooks/execute.py`` regenerates them), so a code host shows their plots
+and results. 02 compiles two docking programs (with and without its cost term): marked slow."""
 
 import json
 from pathlib import Path
@@ -37,19 +38,30 @@ def images(nb) -> int:
     return sum("image/png" in out.get("data", {}) for c in nb.cells for out in c.get("outputs", []))
 
 
+COMMITTED_IMAGES = {"01_quickstart.ipynb": 2, "02_custom_cost_term.ipynb": 4}
+MAX_BYTES = 1_500_000  # small enough to read on a code host and to diff
+
+
 @pytest.mark.parametrize("name", NAMES)
-def test_committed_without_outputs(name):
-    nb = nbformat.read(NOTEBOOKS / name, as_version=4)
+def test_committed_with_outputs(name):
+    path = NOTEBOOKS / name
+    nb = nbformat.read(path, as_version=4)
     nbformat.validate(nb)
-    for cell in nb.cells:
-        if cell.cell_type == "code":
-            assert cell.outputs == [] and cell.execution_count is None
+    code = [cell for cell in nb.cells if cell.cell_type == "code"]
+    counts = [cell.execution_count for cell in code]
+    assert counts == list(range(1, len(code) + 1)), "execute top to bottom, in one run"
+    kinds = [out.output_type for cell in code for out in cell.outputs]
+    assert "error" not in kinds and kinds, name
+    text = outputs_text(nb)
+    assert "np.float64(" not in text and "Traceback" not in text
+    assert images(nb) >= COMMITTED_IMAGES.get(name, 0)
+    assert path.stat().st_size < MAX_BYTES
 
 
 def test_quickstart_runs():
     nb = execute("01_quickstart.ipynb")
     text = outputs_text(nb)
-    assert "feasible: True" in text
+    assert "feasible: True" in text and "np.float64(" not in text
     assert "docking.glb" in text and "result.json" in text
     assert images(nb) >= 2
 

@@ -49,7 +49,7 @@ def poses(robot, q):
     """(rot (..., nb, 3, 3), pos (..., nb, 3)) of the lean-FK bodies at ``q`` (..., dof)."""
 
     def one(qi):
-        pos, rot = fk.forward(robot._tree, robot._qpos(qi))
+        pos, rot = fk.forward(robot.fk_tree, robot.qpos(qi))
         return jnp.stack(rot), jnp.stack(pos)
 
     lead = q.shape[:-1]
@@ -61,7 +61,7 @@ def fused(robot, q, fld, target=TARGET, corners=None, config=CFG):
     rot, pos = poses(robot, q)
     radii = jnp.asarray(robot.query_radii, jnp.float32)
     return pc.collision_from_poses(
-        rot, pos, robot._query_segments, radii, fld, target, EPS0, CONTACT, corners, config
+        rot, pos, robot.query_segments, radii, fld, target, EPS0, CONTACT, corners, config
     )
 
 

@@ -42,11 +42,11 @@ def mujoco_reference(robot, q):
     d = mujoco.MjData(m)
     kps, bases, pts = [], [], []
     for qi in q:
-        d.qpos[:] = robot._qpos0
-        d.qpos[robot._qpos_index] = qi
+        d.qpos[:] = robot.qpos0
+        d.qpos[robot.qpos_index] = qi
         mujoco.mj_kinematics(m, d)
-        kps.append(d.site_xpos[robot._site_ids].copy())
-        bases.append(d.xpos[robot._base_body].copy())
+        kps.append(d.site_xpos[robot.site_ids].copy())
+        bases.append(d.xpos[robot.base_body].copy())
         rot = d.geom_xmat[robot.query_geom].reshape(-1, 3, 3)
         pts.append(d.geom_xpos[robot.query_geom] + np.einsum("nij,nj->ni", rot, robot.query_local))
     return np.array(kps), np.array(bases), np.array(pts)
@@ -96,12 +96,12 @@ def test_fk_matches_pytorch_kinematics(name, robots, kinematics_jit):
     frames = chain.forward_kinematics(torch.as_tensor(q[:, cols], dtype=torch.float64))
     kin = kinematics_jit[name](q)
     m = robot.model
-    for k, site in enumerate(robot._site_ids):
+    for k, site in enumerate(robot.site_ids):
         body = m.body(int(m.site_bodyid[site])).name
         T = frames[body].get_matrix().numpy()  # (n, 4, 4) body pose
         expected = T[:, :3, 3] + T[:, :3, :3] @ m.site_pos[site]
         np.testing.assert_allclose(np.asarray(kin.keypoints[:, k]), expected, atol=1e-5)
-    base = frames[m.body(robot._base_body).name].get_matrix().numpy()[:, :3, 3]
+    base = frames[m.body(robot.base_body).name].get_matrix().numpy()[:, :3, 3]
     np.testing.assert_allclose(np.asarray(kin.base), base, atol=1e-5)
 
 
@@ -188,8 +188,8 @@ def test_check_points_match_mujoco_c(stretch):
     d = mujoco.MjData(m)
     got = np.asarray(stretch.check_points(q))
     for qi, pts in zip(q, got, strict=True):
-        d.qpos[:] = stretch._qpos0
-        d.qpos[stretch._qpos_index] = qi
+        d.qpos[:] = stretch.qpos0
+        d.qpos[stretch.qpos_index] = qi
         mujoco.mj_kinematics(m, d)
         rot = d.geom_xmat[stretch.check_geom].reshape(-1, 3, 3)
         ref = d.geom_xpos[stretch.check_geom] + np.einsum("nij,nj->ni", rot, stretch.check_local)
@@ -204,6 +204,23 @@ def test_covering_radii_cover_the_surface(stretch):
         dense = stretch.check_local[stretch.check_geom == g]
         gap = np.linalg.norm(dense[:, None] - centres[None], axis=-1) - radii[None]
         assert gap.min(axis=1).max() < 0.02, stretch.model.geom(g).name  # sampled radii
+
+
+def test_public_layout_accessors(dual_piper, kinematics_jit):
+    r = dual_piper
+    q = random_q(r, 6, seed=13).reshape(2, 3, r.dof)
+    full = np.asarray(r.qpos(q))
+    assert full.shape == (2, 3, r.model.nq)
+    expected = np.broadcast_to(r.qpos0, full.shape).copy()
+    expected[..., r.qpos_index] = q
+    np.testing.assert_allclose(full, expected, rtol=1e-6)
+    for a in (r.qpos0, r.qpos_index, r.site_ids):
+        assert not a.flags.writeable
+    assert [r.model.site(int(s)).name for s in r.site_ids] == list(r.keypoint_sites)
+    assert r.model.body(r.base_body).name == "base_link"
+    assert len(r.fk_tree.bodies) <= r.model.nbody - 1
+    assert sum(len(p) for _, p in r.query_segments) == len(r.query_local)
+    assert sum(len(p) for _, p in r.check_segments) == len(r.check_local)
 
 
 def test_bad_backend(stretch):

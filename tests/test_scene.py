@@ -158,8 +158,8 @@ _GOOD = np.zeros((4, 3)) + [[0, 0, 0.5], [1, 0, 0.5], [0, 1, 0.5], [0, 0, 1.0]]
         ({"voxel_size": "big"}, r"voxel_size must be a number, got 'big'"),
         ({"truncation": 0.0}, r"truncation must be > 0, got 0.0"),
         ({"floor_height": float("inf")}, r"floor_height must be finite, got inf"),
-        ({"max_voxels": 0}, r"max_voxels must be a positive integer, got 0"),
-        ({"max_voxels": 1.5}, r"max_voxels must be a positive integer, got 1.5"),
+        ({"max_voxels": 0}, r"max_voxels must be an int >= 1, got 0"),
+        ({"max_voxels": 1.5}, r"max_voxels must be an int >= 1, got 1.5"),
         ({"bounds": np.zeros((3, 2))}, r"bounds must have shape \(2, 3\).*got shape \(3, 2\)"),
         ({"bounds": [[0, 0, 0], [1, 1, np.nan]]}, r"bounds must be finite, got .*nan"),
         ({"bounds": [[0, 0, 2], [1, 1, 1]]}, r"bounds must have min <= max.*2\.0"),
@@ -392,7 +392,7 @@ def test_from_rgbd_frame_convention_and_invalid_float_depths():
         ({"camera_poses": np.ones((4, 4))}, r"camera_poses\[0\] must be a finite rigid"),
         ({"depth_scale": 0}, r"depth_scale must be > 0, got 0"),
         ({"depth_trunc": -1.0}, r"depth_trunc must be > 0, got -1.0"),
-        ({"stride": 0}, r"stride must be a positive integer, got 0"),
+        ({"stride": 0}, r"stride must be an int >= 1, got 0"),
     ],
 )
 def test_from_rgbd_rejects_bad_input(kwargs, message):

@@ -15,8 +15,9 @@ import motojax as mj
 from motojax import scenes
 ps = scenes.generate("counter_wall", 0)
 scene = mj.Scene.from_points(ps.points, voxel_size=0.04)
-config = mj.SolverConfig(num_chains=8, proposals_per_chain=16, max_steps=6, trajectory_steps=4,
-                         local_chains=2, local_steps=5)
+anneal = mj.AnnealConfig(**{**vars(mj.SolverConfig().anneal), "local_chains": 2, "local_steps": 5})
+config = mj.SolverConfig(anneal=anneal, num_chains=8, proposals_per_chain=16, max_steps=6,
+                         trajectory_steps=4)
 robot = mj.load_robot("stretch")
 res = mj.solve_batch(robot, scene, ps.targets[:3], config=config, seed=2)
 # nine problems (padded to 16) in four passes of four: one problem of each device per pass

@@ -10,6 +10,7 @@ import pytest
 
 import motojax as mj
 from motojax import scenes, solver
+from motojax.solver import batching
 
 BOUNDS = np.array([[-2.6, -2.6, 0.0], [2.6, 2.6, 2.0]])  # one grid shape for every scene
 
@@ -96,12 +97,12 @@ def test_feasible_wherever_brute_force_finds_one(
     ps, scene = family_scenes[fam]
     for target, name, res in zip(ps.targets, ps.target_names, family_results[fam], strict=True):
         best = stretch_brute_force(stretch, scene, target, config)
-        if best >= config.eps0 + 0.01:  # a robustly feasible docking exists
+        if best >= config.min_clearance + 0.01:  # a robustly feasible docking exists
             assert res.feasible, (fam, name, best, res.reason)
-        if best < config.eps0 - 0.01:  # none exists, even with slack
+        if best < config.min_clearance - 0.01:  # none exists, even with slack
             assert not res.feasible and res.reason, (fam, name, best)
         if res.feasible:
-            assert res.reach_error <= config.reach_tol and res.clearance >= config.eps0
+            assert res.reach_error <= config.reach_tol and res.clearance >= config.min_clearance
         assert np.all(np.isfinite(res.q)) and np.isfinite(res.cost)
 
 
@@ -177,10 +178,10 @@ def test_passes_give_the_answers_of_one_pass(stretch, family_scenes, family_resu
 )
 def test_pass_size(size, devices, per_pass, platform, want):
     config = mj.SolverConfig(problems_per_pass=per_pass)
-    assert solver._per_pass(config, size, devices, platform) == want
+    assert batching.passes(config, size, devices, platform) == want
     if per_pass is None and platform == "cpu":  # 16 x 64 proposals: four problems a pass
         light = mj.SolverConfig(num_chains=16)
-        assert solver._per_pass(light, size, devices, platform) == max(4, devices)
+        assert batching.passes(light, size, devices, platform) == max(4, devices)
 
 
 # The default budget stops early (30 steps, patience 6: a 0.5 s solve); there the seeds spread
@@ -237,7 +238,7 @@ def test_sequence_keeps_the_base_when_reachable(stretch, family_scenes):
     "case, expect",
     [
         ("above_reach", "reach error"),
-        pytest.param("enclosed_box", "", marks=SLOW),  # also covered in test_hardening
+        pytest.param("enclosed_box", "", marks=SLOW),  # also covered in test_determinism_and_errors
         pytest.param("dense_clutter", "", marks=SLOW),
     ],
 )
@@ -293,10 +294,12 @@ def test_bad_start_and_targets(stretch, family_scenes):
 @pytest.mark.parametrize(
     "kwargs, match",
     [
-        ({"weights": {"keypoint": -1.0}}, r"weights\['keypoint'\] must be a finite number >= 0"),
+        ({"weights": {"keypoint": -1.0}}, r"weights\['keypoint'\] must be >= 0, got -1.0"),
         ({"weights": {"speed": 1.0}}, "unknown term 'speed'"),
         ({"r_min": 0.9, "r_max": 0.5}, "r_min must be <= r_max"),
-        ({"eps0": float("nan")}, "eps0 must be a finite number"),
+        ({"eps0": float("nan")}, "eps0 must be finite, got nan"),
+        ({"min_clearance": -0.01}, "min_clearance must be >= 0, got -0.01"),
+        ({"num_chains": True}, "num_chains must be an int >= 1, got True"),
         ({"num_chains": 0}, "num_chains must be an int >= 1"),
         ({"problems_per_pass": 0}, "problems_per_pass must be an int >= 1, got 0"),
     ],

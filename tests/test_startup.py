@@ -15,6 +15,7 @@ import pytest
 
 import motojax as mj
 from motojax import _cache, scene, solver
+from motojax.solver import build
 from motojax import robot as robot_module
 
 
@@ -131,8 +132,8 @@ def test_the_docking_key_follows_static_settings_and_shapes(stretch):
     coarse = mj.Scene.from_points(fridge.points, voxel_size=0.04)
     fine = mj.Scene.from_points(fridge.points, voxel_size=0.03)
     assert coarse.grid_shape != fine.grid_shape
-    a = solver._static(stretch, mj.SolverConfig(max_steps=20), None)
-    b = solver._static(stretch, mj.SolverConfig(max_steps=21), None)
+    a = build.static_settings(stretch, mj.SolverConfig(max_steps=20), None)
+    b = build.static_settings(stretch, mj.SolverConfig(max_steps=21), None)
     key = partial(_cache.program_key, "dock_many", stretch)
     assert key(a, (coarse.field,)) == key(a, (coarse.field,))
     assert key(a, (coarse.field,)) != key(b, (coarse.field,))

@@ -5,6 +5,7 @@ import numpy as np
 import pytest
 import trimesh
 from matplotlib.figure import Figure
+from matplotlib.quiver import Quiver
 
 import motojax as mj
 from motojax import cli, viz
@@ -47,12 +48,56 @@ def test_plot_topdown_png(stretch, kitchen, docked, tmp_path):
     assert path.stat().st_size > 10_000
 
 
+def _legend(fig) -> list[str]:
+    return [t.get_text() for ax in fig.axes if ax.get_legend() for t in ax.get_legend().texts]
+
+
+def test_topdown_names_objects_arm_lines_and_one_docking_arrow(stretch, kitchen, docked):
+    ps, scene = kitchen
+    _, result = docked
+    fig = viz.plot_topdown(stretch, ps, result)
+    ax = fig.axes[0]
+    names = {t.get_text() for t in ax.texts}
+    assert {"fridge handle", "drawer handle"} <= names
+    legend = _legend(fig)
+    for label in ("start: footprint, arm direction", "docking pose: footprint, arm direction"):
+        assert label in legend
+    arrows = {q.get_label(): q for q in ax.collections if isinstance(q, Quiver)}
+    assert arrows["docking heading (yaw)"].N == 1
+    along = arrows["base heading (yaw)"]
+    gaps = np.hypot(along.X - result.base[0], along.Y - result.base[1])
+    assert np.all(gaps >= viz._ARROW_SPACING - 1e-9)  # no fan around the docking pose
+    plain = viz.plot_topdown(stretch, scene, result)  # a Scene names no objects
+    assert len(plain.axes[0].texts) == 0 and "scene points" in _legend(plain)
+
+
+def test_object_labels_group_a_target_name_by_its_object():
+    fake = type("S", (), {})()
+    fake.target_names = ["fridge_handle_low", "fridge_handle_high", "drawer_handle"]
+    fake.targets = np.array([[1.0, 2.0, 0.5], [1.0, 2.0, 1.5], [0.0, 1.0, 0.7]])
+    labels = viz._object_labels(fake)
+    assert set(labels) == {"fridge_handle", "drawer_handle"}
+    np.testing.assert_allclose(labels["fridge_handle"], [1.0, 2.0])
+    assert viz._object_labels(np.zeros((4, 3))) == {}
+
+
+def test_arrow_waypoints_skip_the_crowd_at_the_end():
+    xy = np.concatenate([np.linspace([0, 0], [2, 0], 9), np.full((16, 2), [2.0, 0.01])])
+    picked = viz._arrow_waypoints(xy)
+    assert picked[0] == 0 and np.all(np.linalg.norm(xy[picked] - xy[-1], axis=1) >= 0.25)
+    assert np.all(np.diff(xy[picked, 0]) >= 0.25 - 1e-9)
+
+
 def test_plot_side_png(stretch, kitchen, docked, tmp_path):
     ps, _ = kitchen
     _, result = docked
     path = tmp_path / "side.png"
-    assert isinstance(viz.plot_side(stretch, result, ps, path=path), Figure)
+    fig = viz.plot_side(stretch, result, ps, path=path)
+    assert isinstance(fig, Figure)
     assert path.stat().st_size > 10_000
+    legend = _legend(fig)
+    assert "link base_link" in legend and "link arm_link" in legend
+    assert f"scene within {viz._SIDE_SLAB:.2f} m of this plane" in legend
 
 
 def test_heatmap_is_lowest_near_the_target(stretch, kitchen, docked, tmp_path):

@@ -1,5 +1,5 @@
-"""Hardening (issue 7): determinism across processes, no recompilation, float64 mode, threads,
-impossible problems, and every host-boundary error naming the argument and the value.
+"""Determinism across processes, no recompilation, float64 mode, threads, impossible problems,
+and every host-boundary error naming the argument and the value.
 
 Compile budget: the in-process tests share the default program on test_solver's grid (so the
 full suite compiles it once); three subprocesses (two float32, one float64) run the small
@@ -22,6 +22,7 @@ import pytest
 
 import motojax as mj
 from motojax import _cache, scenes, solver
+from motojax.solver import batching
 
 BOUNDS = np.array([[-2.6, -2.6, 0.0], [2.6, 2.6, 2.0]])  # test_solver's grid: one program
 VOXEL = 0.02
@@ -275,7 +276,7 @@ def test_impossible_problem_is_infeasible_with_a_reason_and_finite_numbers(
     kp = np.asarray(stretch.keypoints(res.q.astype(np.float32)))[0]
     assert res.reach_error == pytest.approx(np.linalg.norm(kp - target), abs=1e-4)
     if case == "inside_solid_block":  # reaching the centre means going through the block
-        assert res.reach_error > config.reach_tol or res.clearance < config.eps0
+        assert res.reach_error > config.reach_tol or res.clearance < config.min_clearance
 
 
 def test_impossible_problems_share_one_compiled_program(stretch):
@@ -432,7 +433,8 @@ BOUNDARY = [
      ValueError, ["r_min=1.5", "r_max=1.0"]),
     ("config: count not an int", lambda c: mj.SolverConfig(max_steps=10.0), ValueError,
      ["max_steps", "10.0"]),
-    ("config: local_chains > num_chains", lambda c: mj.SolverConfig(num_chains=4), ValueError,
+    ("config: local_chains > num_chains",
+     lambda c: mj.SolverConfig(anneal=mj.AnnealConfig(num_chains=4, local_chains=8)), ValueError,
      ["local_chains", "(4)", "8"]),
     ("evaluate: q wrong shape",
      lambda c: mj.evaluate(c["stretch"], c["scene"], mj.DockingProblem((0, 0, 1)), np.zeros(4)),
@@ -537,6 +539,6 @@ def test_a_batch_too_large_for_the_device_is_refused_clearly():
     )
     fn = SimpleNamespace(memory_analysis=lambda: need)
     with pytest.raises(MemoryError, match=r"1024 problems needs 4\.0 GiB.*at most about 512"):
-        solver._check_memory(fn, 1024, {"bytes_limit": 2 << 30, "bytes_in_use": 0})
-    solver._check_memory(fn, 1024, {"bytes_limit": 8 << 30, "bytes_in_use": 0})  # fits
-    solver._check_memory(fn, 1024, {})  # no limit reported (the CPU): nothing to check
+        batching.check_memory(fn, 1024, {"bytes_limit": 2 << 30, "bytes_in_use": 0})
+    batching.check_memory(fn, 1024, {"bytes_limit": 8 << 30, "bytes_in_use": 0})  # fits
+    batching.check_memory(fn, 1024, {})  # no limit reported (the CPU): nothing to check

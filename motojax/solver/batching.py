@@ -1,0 +1,213 @@
+"""Running the compiled docking program on many problems: padding to bucketed batch sizes,
+passes, sharding over devices, the compile cache and the device-memory check."""
+
+from __future__ import annotations
+
+import dataclasses
+import time
+import weakref
+from functools import partial
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from motojax import _cache
+from motojax._progress import progress
+from motojax.problem import SolverConfig
+from motojax.robot import Robot
+from motojax.solver.build import stack, static_settings
+from motojax.solver.inputs import Answer, Inputs, Static
+from motojax.solver.objective import coarsen_factor
+from motojax.solver.stages import dock_one
+
+
+@partial(jax.jit, static_argnames=("robot", "static"))
+def dock_many(robot: Robot, static: Static, seeds, fld, problems: Inputs) -> Answer:
+    """``dock_one`` over a leading batch axis of seeds (uint32) and problems, one compiled
+    call. The keys are made inside the program: made outside, they would cost a small compile
+    of their own in every new process.
+
+    ``fld`` is one field shared by every problem, or (many worlds) fields stacked along a
+    leading batch axis, one per problem. With ``static.per_pass`` set, the B problems run as
+    B / per_pass passes of ``per_pass`` vmapped problems, one pass after another (``lax.map``):
+    pass j holds problems j, j + B/per_pass, ..., so that problems sharded over devices in
+    contiguous blocks give every device its share of every pass.
+    """
+    batched = fld.values.ndim == 4
+
+    def many(seeds, fld, problems):
+        keys = jax.vmap(jax.random.key)(seeds)
+        one = partial(dock_one, robot, static)
+        return jax.vmap(one, in_axes=(0, 0 if batched else None, 0))(keys, fld, problems)
+
+    n, c = seeds.shape[0], static.per_pass
+    if not c or c >= n:
+        return many(seeds, fld, problems)
+
+    def split(a):  # (n, ...) -> (n / c passes, c, ...), interleaved
+        return a.reshape(c, n // c, *a.shape[1:]).swapaxes(0, 1)
+
+    def merge(a):
+        return a.swapaxes(0, 1).reshape(n, *a.shape[2:])
+
+    per_problem = (seeds, fld, problems) if batched else (seeds, problems)
+    out = jax.lax.map(
+        lambda xs: many(*xs) if batched else many(xs[0], fld, xs[1]),
+        jax.tree.map(split, per_problem),
+    )
+    return jax.tree.map(merge, out)
+
+
+def batch_bucket(n: int) -> int:
+    """Batch sizes are padded to a power of two, so nearby sizes share one compiled program."""
+    return 1 << max(0, (n - 1).bit_length())
+
+
+_COMPILED: weakref.WeakKeyDictionary = weakref.WeakKeyDictionary()
+
+
+def compiled(robot: Robot, static: Static, *args, verbose: bool = True):
+    """The compiled ``dock_many`` for these static settings and argument shapes, the seconds
+    spent getting it now and where it came from: "compiled", "loaded" (untraced, from
+    motojax's program cache in ``_cache``; not counted by ``compile_count``) or "memory"
+    (this process had it: 0.0 s)."""
+    shapes = tuple((a.shape, a.dtype, getattr(a, "sharding", None)) for a in jax.tree.leaves(args))
+    per_robot = _COMPILED.setdefault(robot, {})
+    key = (static, jax.tree.structure(args), shapes)
+    if key in per_robot:
+        return per_robot[key], 0.0, "memory"
+    t0 = time.perf_counter()
+    loaded = _cache.load_program("dock_many", robot, static, args)
+    if loaded is not None:
+        fn, how = loaded
+        return fn, (0.0 if how == "memory" else time.perf_counter() - t0), how
+    what = f"compiling the docking program for {robot.name} (once per shape; tens of seconds)"
+    with progress(what, verbose):
+        per_robot[key] = _cache.compile_program("dock_many", dock_many, robot, static, args)
+    return per_robot[key], time.perf_counter() - t0, "compiled"
+
+
+def compile_count(robot: Robot) -> int:
+    """How many docking programs have been compiled for ``robot`` in this process."""
+    return len(_COMPILED.get(robot, {}))
+
+
+def check_seed(seed) -> int:
+    if isinstance(seed, bool) or not isinstance(seed, int | np.integer) or not 0 <= seed < 2**31:
+        raise ValueError(f"seed must be an int in [0, 2**31), got {seed!r}")
+    return int(seed)
+
+
+def run(
+    robot,
+    fld,
+    config: SolverConfig,
+    problems: list[Inputs],
+    seed: int,
+    extra_terms,
+    verbose: bool = True,
+):
+    """Solve a list of problems in one compiled call; returns host arrays and the stats
+    (seconds, compile_seconds, program: "compiled" / "loaded" / "memory", batch, per_pass).
+
+    Problem i draws its randomness from ``seed + i``. ``fld``: a shared field, or a list of
+    fields of one shape, one per problem (many worlds). ``verbose``: progress lines on stderr
+    while a program compiles and while a batch of several problems runs.
+    """
+    seed = check_seed(seed)
+    static = static_settings(robot, config, extra_terms)
+    voxel = float(np.asarray((fld[0] if isinstance(fld, list) else fld).voxel_size))
+    n = len(problems)
+    devices = jax.local_devices()
+    size = -(-batch_bucket(n) // len(devices)) * len(devices)  # a multiple of the devices
+    per_pass = passes(config, size, len(devices), devices[0].platform)
+    static = dataclasses.replace(
+        static,
+        voxel=voxel,
+        coarsen=coarsen_factor(voxel),
+        per_pass=0 if per_pass == size else per_pass,
+    )
+    seeds = seed + np.arange(size, dtype=np.uint32)
+    batch = stack(problems + problems[-1:] * (size - n))  # padded rows are discarded
+    if isinstance(fld, list):
+        fld = jax.tree.map(lambda *a: jnp.stack(a), *(fld + fld[-1:] * (size - n)))
+    batch, fld = as_default_float(batch), as_default_float(fld)
+    if len(devices) > 1:
+        seeds, fld, batch = shard(devices, seeds, fld, batch)
+    fn, compile_seconds, program = compiled(robot, static, seeds, fld, batch, verbose=verbose)
+    check_memory(fn, size)
+    t0 = time.perf_counter()
+    what = f"solving {n} problems in {size // per_pass} pass(es) of {per_pass}"
+    try:
+        with progress(what, verbose and n > 1):
+            out = jax.device_get(fn(seeds, fld, batch))
+    except jax.errors.JaxRuntimeError as err:
+        if "RESOURCE_EXHAUSTED" not in str(err):
+            raise
+        raise MemoryError(
+            f"solve_batch of {size} problems ran out of device memory; solve fewer problems per "
+            f"call or use a coarser voxel_size / a cropped scene"
+        ) from None
+    out = jax.tree.map(lambda a: a[:n], out)
+    timing = {"seconds": time.perf_counter() - t0, "compile_seconds": compile_seconds}
+    return out, timing | {"program": program, "batch": n, "per_pass": per_pass}
+
+
+# Proposals per annealing step over all problems of one pass: 2**20 fills a GPU
+# (benchmarks/results/throughput-gpu.json); on a CPU one default problem keeps both cores busy
+# and each problem then stops at its own patience (benchmarks/results/solve_batch-cpu.json).
+PROPOSALS_PER_PASS = {"cpu": 2**12}
+PROPOSALS_PER_PASS_DEFAULT = 2**20
+
+
+def passes(config: SolverConfig, size: int, devices: int, platform: str) -> int:
+    """Problems per pass for a padded batch of ``size`` on ``devices`` devices of ``platform``:
+    the largest divisor of ``size`` that is a multiple of ``devices`` and at most
+    ``config.problems_per_pass`` (default: enough problems for the platform's proposals per
+    annealing step, ``PROPOSALS_PER_PASS``), never fewer than one per device."""
+    proposals = PROPOSALS_PER_PASS.get(platform, PROPOSALS_PER_PASS_DEFAULT)
+    want = config.problems_per_pass or proposals // (config.num_chains * config.proposals_per_chain)
+    want = max(want, devices)
+    return max(c for c in range(devices, min(size, want) + 1, devices) if size % c == 0)
+
+
+def shard(devices, seeds, fld, batch):
+    """Problems spread over all local devices along a 1-D mesh; a shared field replicated."""
+    mesh = jax.sharding.Mesh(np.array(devices), ("batch",))
+    split = jax.sharding.NamedSharding(mesh, jax.sharding.PartitionSpec("batch"))
+    whole = jax.sharding.NamedSharding(mesh, jax.sharding.PartitionSpec())
+    fld = jax.device_put(fld, split if fld.values.ndim == 4 else whole)
+    return jax.device_put(seeds, split), fld, jax.device_put(batch, split)
+
+
+def as_default_float(tree):
+    """Floating leaves in JAX's default float (float64 under ``jax_enable_x64``), so that a
+    float64 session solves in float64 throughout instead of mixing precisions."""
+    dtype = jnp.zeros(()).dtype
+    return jax.tree.map(
+        lambda a: a.astype(dtype) if jnp.issubdtype(a.dtype, jnp.floating) else a, tree
+    )
+
+
+def check_memory(fn, size: int, stats: dict | None = None) -> None:
+    """A clear error before the run when the compiled program cannot fit the device memory
+    (``stats``: the device's ``memory_stats()``, read when None)."""
+    if stats is None:
+        stats = jax.local_devices()[0].memory_stats() or {}
+    limit = stats.get("bytes_limit")
+    if not limit:  # the host CPU reports none: nothing to check against
+        return
+    try:
+        mem = fn.memory_analysis()
+        need = mem.temp_size_in_bytes + mem.argument_size_in_bytes + mem.output_size_in_bytes
+    except (AttributeError, NotImplementedError, TypeError):
+        return
+    free = limit - stats.get("bytes_in_use", 0)
+    if need > free:
+        fits = max(1, int(size * free / need))
+        raise MemoryError(
+            f"solve_batch of {size} problems needs {need / 2**30:.1f} GiB of device memory; "
+            f"{limit / 2**30:.1f} GiB is available. Solve at most about {fits} problems per call "
+            f"or use a coarser voxel_size / a cropped scene"
+        )

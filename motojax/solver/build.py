@@ -1,0 +1,277 @@
+"""Host-side preparation of docking problems: checked inputs, the search box, the base region
+on the field's grid, cropped fields for many worlds, and the static program settings."""
+
+from __future__ import annotations
+
+import weakref
+from collections.abc import Sequence
+from functools import partial
+from typing import Any
+
+import jax
+import numpy as np
+
+from motojax.kernels import costs
+from motojax.kernels import field as field_lib
+from motojax.kernels import region as region_lib
+from motojax.problem import SolverConfig
+from motojax.region import BaseRegion, footprint_points
+from motojax.robot import Robot
+from motojax.scene import Scene
+from motojax.solver import touch
+from motojax.solver.inputs import Inputs, Static
+
+
+def static_settings(robot: Robot, config: SolverConfig, extra_terms) -> Static:
+    """The hashable settings that fix the compiled program for ``config`` and user terms."""
+    return Static(
+        anneal=config.anneal,
+        trajectory_steps=config.trajectory_steps,
+        waypoint_proposals=config.waypoint_proposals,
+        alternatives=min(16, config.num_chains) if config.alternatives else 0,
+        polish_steps=config.polish_steps,
+        polish_lr=config.polish_lr,
+        repair_steps=config.repair_steps,
+        footprint=tuple(map(tuple, footprint(robot).tolist())),
+        extra_terms=tuple(sorted((extra_terms or {}).items())),
+        search=config.search,
+        lifts=touch.lifts(robot) if config.search == "touch" else (),
+    )
+
+
+def params(robot: Robot, config: SolverConfig) -> costs.Params:
+    r_min, r_max = config.margin_bounds(robot)
+    w = config.weights
+    f32 = partial(np.asarray, dtype=np.float32)
+    return costs.Params(
+        weights=costs.Weights(*(f32(w[k]) for k in costs.Weights._fields)),
+        eps0=f32(config.eps0),
+        r_min=f32(r_min),
+        r_max=f32(r_max),
+        contact_radius=f32(config.contact_radius),
+    )
+
+
+def inputs(
+    robot, config, target, start, arm, arm_offset, pin_base=None, region=None, fld=None
+) -> Inputs:
+    """The traced inputs of one problem (NumPy arrays); ``region`` is put on ``fld``'s grid."""
+    lower, upper = box(robot, target, config.search_radius, pin_base)
+    step = np.full(robot.dof, config.max_joint_step, np.float32)
+    step[:3] = config.max_base_step
+    return Inputs(
+        target=np.asarray(target, np.float32),
+        start=np.asarray(start, np.float32),
+        arm=np.int32(arm),
+        offsets=offsets(robot, arm_offset),
+        lower=lower,
+        upper=upper,
+        params=params(robot, config),
+        reach_tol=np.float32(config.reach_tol),
+        min_clearance=np.float32(config.min_clearance),
+        step=step,
+        point_radii=(config.query_inflation * robot.query_radii).astype(np.float32),
+        region=region_field(region, fld),
+    )
+
+
+def single(robot, scene, config, problem, fld=None) -> tuple[Inputs, int]:
+    """The inputs of a DockingProblem's first arm, its region on ``fld`` (default: the scene's
+    whole field), and that arm."""
+    start = check_start(robot, problem.start)
+    arm = arms(robot, problem.arm)[0]
+    region = resolve_region(scene, problem.base_region)
+    p = inputs(
+        robot,
+        config,
+        problem.target,
+        start,
+        arm,
+        problem.arm_offset,
+        region=region,
+        fld=scene.field if fld is None else fld,
+    )
+    return p, arm
+
+
+def check_start(robot: Robot, start: Any) -> np.ndarray:
+    """(dof,) start configuration (home when None), validated against the robot's limits."""
+    if start is None:
+        return robot.home()
+    s = np.asarray(start, dtype=np.float64)
+    if s.shape != (robot.dof,):
+        raise ValueError(
+            f"start must be {robot.dof} finite numbers {list(robot.joint_names)}, "
+            f"got shape {s.shape}"
+        )
+    if not np.all(np.isfinite(s)):
+        j = int(np.flatnonzero(~np.isfinite(s))[0])
+        raise ValueError(f"start must be finite: {robot.joint_names[j]!r} = {s[j]}")
+    arm = slice(3, None)
+    bad = (s[arm] < robot.lower[arm] - 1e-6) | (s[arm] > robot.upper[arm] + 1e-6)
+    if bad.any():
+        j = 3 + int(np.flatnonzero(bad)[0])
+        raise ValueError(
+            f"start: joint {robot.joint_names[j]!r} = {s[j]:.4g} is outside its limits "
+            f"[{robot.lower[j]:.4g}, {robot.upper[j]:.4g}]"
+        )
+    return s.astype(np.float32)
+
+
+def box(robot: Robot, target: np.ndarray, radius: float, pin_base: np.ndarray | None = None):
+    """(dof,) lower and upper bounds: base within ``radius`` of the target (or pinned), yaw
+    on the circle, arm joints within their limits."""
+    lower, upper = robot.lower.copy(), robot.upper.copy()
+    target = np.asarray(target)
+    if pin_base is None:
+        lower[:2], upper[:2] = target[:2] - radius, target[:2] + radius
+    else:  # a window far below any tolerance keeps the box non-degenerate
+        lower[:3], upper[:3] = pin_base - 1e-4, pin_base + 1e-4
+    return lower, upper
+
+
+def offsets(robot: Robot, arm_offset) -> np.ndarray:
+    off = np.zeros((robot.num_arms, 3), np.float32)
+    if arm_offset is not None:
+        off[:] = arm_offset
+    return off
+
+
+def arms(robot: Robot, arm) -> list[int]:
+    """The arm indices a problem solves: the one named, or every arm."""
+    index = robot.arm_index(arm)
+    return list(range(robot.num_arms)) if index is None else [index]
+
+
+_FOOTPRINTS: weakref.WeakKeyDictionary = weakref.WeakKeyDictionary()
+
+
+def footprint(robot: Robot) -> np.ndarray:
+    if robot not in _FOOTPRINTS:
+        _FOOTPRINTS[robot] = footprint_points(robot)
+    return _FOOTPRINTS[robot]
+
+
+def resolve_region(scene: Scene, region: Any, min_floor_area: float = 1.0):
+    """The region a problem uses: the given BaseRegion; by default the scene's observed floor
+    when its floor points cover at least ``min_floor_area`` m^2 (5 cm cells), so that a few low
+    points (table feet) are not mistaken for a scanned floor; else none ("anywhere")."""
+    if isinstance(region, BaseRegion):
+        return region
+    if region is None and len(scene.floor_points):
+        cells = np.unique(np.floor(scene.floor_points[:, :2] / 0.05).astype(np.int64), axis=0)
+        if len(cells) * 0.05**2 >= min_floor_area:
+            return BaseRegion.from_floor(scene.floor_points)
+    return None
+
+
+def region_field(region: BaseRegion | None, fld: field_lib.Field) -> region_lib.RegionField:
+    """The region resampled onto the xy cells of the distance field ``fld``: its shape follows
+    the field's, so a problem compiles to the same program whatever its region (none reads 0,
+    allowed, everywhere)."""
+    nx, ny = np.shape(fld.values)[-3:-1]
+    origin = np.asarray(fld.origin, np.float32)[:2]
+    cell = np.float32(fld.voxel_size)
+    if region is None:
+        zeros = np.zeros((nx, ny), np.float32)
+        return region_lib.RegionField(zeros, origin, cell, np.float32(0.0))
+    idx = np.stack(np.meshgrid(np.arange(nx), np.arange(ny), indexing="ij"), -1)
+    values = np.asarray(region_lib.sample(region.field, origin + cell * idx), np.float32)
+    return region_lib.RegionField(values, origin, cell, np.float32(region.far))
+
+
+def stack(items: Sequence[Inputs]) -> Inputs:
+    """Problems stacked along a new leading axis; region grids padded to one shape."""
+    shape = np.max([np.shape(p.region.values) for p in items], axis=0)
+
+    def pad(p: Inputs) -> Inputs:
+        v = np.asarray(p.region.values)
+        widths = ((0, shape[0] - v.shape[0]), (0, shape[1] - v.shape[1]))
+        far = float(p.region.far)
+        return p._replace(region=p.region._replace(values=np.pad(v, widths, constant_values=far)))
+
+    return jax.tree.map(lambda *a: np.stack(a), *map(pad, items))
+
+
+def world_field(
+    robot: Robot, scene: Scene, target: Any, config: SolverConfig, start: Any = None
+) -> field_lib.Field:
+    """The scene's field cut to a window that holds every robot pose the search around
+    ``target`` can reach (and the robot at ``start``, when given). Its shape depends only on
+    the robot, the config, the voxel size and how far the start is from the target, not on the
+    scene's extent, so a new scene does not compile a new program.
+
+    The window is cut from the scene's own voxel grid (whole voxels, padded with the far value
+    where it leaves the grid), so every voxel keeps its exact value: no field is rebuilt, and
+    the field reads the same as the scene's anywhere in the window.
+    """
+    xy = _sites(target, start)
+    return _cut(scene, xy, _window_shape(robot, config, _voxel(scene), xy))
+
+
+def _voxel(scene: Scene) -> float:
+    return float(np.asarray(scene.field.voxel_size))
+
+
+def _sites(target, start) -> np.ndarray:
+    """(n, 2) the horizontal positions a window must hold: the target, and the start's base."""
+    xy = [np.asarray(target, np.float64)[:2]]
+    if start is not None:
+        xy.append(np.asarray(start, np.float64)[:2])
+    return np.stack(xy)
+
+
+def _half(robot: Robot, config: SolverConfig) -> float:
+    """Half-width (m) of the window around one site: the search radius plus the robot's reach."""
+    return config.search_radius + robot.extent[0] + 0.05
+
+
+def _window_shape(robot, config, voxel: float, xy: np.ndarray) -> tuple[int, int, int]:
+    """One site's window in voxels, times the smallest power of two that covers the sites'
+    spread (nearby spreads share a program), by the robot's height."""
+    half = _half(robot, config)
+    n_one = int(np.ceil(2.0 * half / voxel)) + 1
+    cells = np.ceil((np.ptp(xy, axis=0) + 2.0 * half) / voxel) + 1
+    n_xy = [n_one * (1 << max(0, int(np.ceil(np.log2(c / n_one))))) for c in cells]
+    return n_xy[0], n_xy[1], int(np.ceil((robot.extent[1] + 0.1) / voxel)) + 1
+
+
+def _cut(scene: Scene, xy: np.ndarray, shape: tuple[int, int, int]) -> field_lib.Field:
+    """The scene's field on a window of ``shape`` voxels centred on the sites ``xy`` (n, 2)."""
+    fld = scene.field
+    voxel = _voxel(scene)
+    origin = np.asarray(fld.origin, np.float64)
+    shape = np.asarray(shape)
+    centre = 0.5 * (xy.min(axis=0) + xy.max(axis=0))
+    low = np.array([*(centre - 0.5 * voxel * (shape[:2] - 1)), 0.0])
+    start = np.floor((low - origin) / voxel).astype(np.int64)
+    src = np.asarray(fld.values)
+    values = np.full(tuple(shape), np.float32(np.asarray(fld.far)), np.float32)
+    a, b = np.maximum(start, 0), np.minimum(start + shape, src.shape)
+    if np.all(b > a):
+        dst = tuple(slice(i - s, j - s) for i, j, s in zip(a, b, start, strict=True))
+        values[dst] = src[tuple(slice(i, j) for i, j in zip(a, b, strict=True))]
+    return fld._replace(values=values, origin=(origin + start * voxel).astype(np.float32))
+
+
+def fields(robot, scene, targets, config, starts):
+    """One field cut to a window around every target and start (``scene`` a Scene), or one
+    window per problem, all of one shape (``scene`` a sequence of Scenes, many worlds)."""
+    sites = [_sites(t, s) for t, s in zip(targets, starts, strict=True)]
+    if isinstance(scene, Scene):
+        xy = np.concatenate(sites)
+        return _cut(scene, xy, _window_shape(robot, config, _voxel(scene), xy))
+    scenes_ = list(scene)
+    if len(scenes_) != len(targets) or not all(isinstance(s, Scene) for s in scenes_):
+        raise ValueError(
+            f"scene must be a Scene or a sequence of {len(targets)} Scenes (one per target), "
+            f"got {type(scene).__name__} of length {len(scenes_)}"
+        )
+    voxels = {_voxel(s) for s in scenes_}
+    if len(voxels) > 1:
+        raise ValueError(f"the scenes of one batch must share a voxel_size, got {sorted(voxels)}")
+    shapes = [
+        _window_shape(robot, config, _voxel(s), xy) for s, xy in zip(scenes_, sites, strict=True)
+    ]
+    shape = tuple(np.max(shapes, axis=0))
+    return [_cut(s, xy, shape) for s, xy in zip(scenes_, sites, strict=True)]

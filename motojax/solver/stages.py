@@ -1,0 +1,206 @@
+"""The device stages of one docking solve, each a pure function under ``jax.named_scope``, and
+``dock_one``, their chain:
+
+    anneal -> polish -> repair -> trajectory -> verify (of the alternatives)
+
+``verify`` is also the verdict of any given pose (``mj.verify``, ``mj.prepare``).
+"""
+
+from __future__ import annotations
+
+from functools import partial
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from motojax import anneal as annealer
+from motojax.kernels import anneal as anneal_kernels
+from motojax.kernels import costs
+from motojax.kernels import field as field_lib
+from motojax.kernels import region as region_lib
+from motojax.robot import Robot, horizontal_radius
+from motojax.solver import criteria, touch
+from motojax.solver.inputs import Answer, Inputs, Static
+from motojax.solver.objective import (
+    clearances,
+    coarse,
+    context,
+    objective,
+    scorers,
+    verdict_clearances,
+)
+from motojax.solver.trajectory import trajectory
+
+# Points the polish starts from: the annealer's best and the best other chain ends.
+POLISH_STARTS = 4
+
+
+def dock_one(robot: Robot, static: Static, key, fld, p: Inputs) -> Answer:
+    """One docking problem, start to verdict: the pipeline as a chain of named stages."""
+    k_anneal, k_traj = jax.random.split(key)
+    fn, coarse_fn = scorers(robot, static, fld, p)
+    res = anneal(robot, static, k_anneal, coarse_fn, coarse(fld, static.coarsen), p)
+    q, polish_evals = polish(fn, res, p, static)
+    answer, repair_evals = repair(robot, static, fld, p, q)
+    traj, wp_clear, reached, traj_evals = trajectory(robot, static, k_traj, fld, p, answer.q)
+    return answer._replace(
+        trajectory=traj,
+        waypoint_clearance=wp_clear,
+        reached=reached,
+        steps=res.steps,
+        evaluations=res.evaluations + polish_evals + repair_evals + traj_evals,
+        chains=alternatives(robot, static, fld, p, res),
+    )
+
+
+@jax.named_scope("anneal")
+def anneal(robot: Robot, static: Static, key, fn, fld, p: Inputs) -> annealer.Result:
+    """Vectorised dual annealing of ``fn`` (q (..., dof) -> cost), warm-started at the start;
+    it stops at ``patience`` once its best pose looks feasible on ``fld`` (``looks_feasible``),
+    else at the annealer's ``hard_patience``.
+
+    ``static.search == "touch"``: over (yaw, arm joints), each proposal placed on the touch
+    manifold (``touch.place``); "box": over the whole search box. The result is in q either way.
+    """
+    if static.search == "box":
+        place, lower, upper = (lambda x: x), p.lower, p.upper
+    else:
+        lower, upper = p.lower[2:], p.upper[2:]
+
+        def place(x):
+            return touch.place(robot, static, p, x)
+
+    x0 = jnp.clip(p.start[-lower.shape[0] :], lower, upper)
+    res = annealer.run_fn(
+        key,
+        lambda x: fn(place(x)),
+        lower,
+        upper,
+        static.anneal,
+        x0=x0,
+        satisfied=lambda x: looks_feasible(robot, fld, p, place(x)),
+    )
+    return res._replace(x=place(res.x), chains_x=place(res.chains_x))
+
+
+def looks_feasible(robot: Robot, fld, p: Inputs, q) -> jax.Array:
+    """() the verdict's criteria on the optimiser's own query points (cheap, approximate):
+    reach, radius, and clearance of the query spheres outside the contact region."""
+    kin = robot.kinematics(q, offsets=p.offsets)
+    reach = costs.safe_norm(kin.keypoints[p.arm] - p.target)
+    r = horizontal_radius(kin.keypoints, kin.base)[p.arm]
+    d = field_lib.sample(fld, kin.points) - p.point_radii
+    away = costs.safe_norm(kin.points - p.target) > p.params.contact_radius
+    clear = jnp.min(jnp.where(away, d, fld.far))
+    radius_ok = (r >= p.params.r_min) & (r <= p.params.r_max)
+    return (reach <= p.reach_tol) & (clear >= p.min_clearance) & radius_ok
+
+
+@jax.named_scope("polish")
+def polish(fn, res: annealer.Result, p: Inputs, static: Static):
+    """Decaying projected-Adam descents from the best points of the annealing (its best and the
+    best other chains), each at two first step sizes: the annealer's ``local_lr``, which
+    crosses wide basins, and the small ``polish_lr``, which follows the narrow valley of poses
+    that touch TK. Returns the best point, the annealer's best included, yaw wrapped, and the
+    evaluations spent."""
+    if static.polish_steps == 0:
+        return _wrap_yaw(res.x), jnp.int32(0)
+    k = min(POLISH_STARTS, static.anneal.num_chains)
+    _, idx = jax.lax.top_k(-res.chains_f, k - 1)
+    starts = jnp.concatenate([res.x[None], res.chains_x[idx]], axis=0)
+    u0 = jnp.tile((starts - p.lower) / (p.upper - p.lower), (2, 1))
+    lr = jnp.repeat(jnp.asarray([static.anneal.local_lr, static.polish_lr], u0.dtype), k)
+
+    def refine(u, lr):
+        return anneal_kernels.refine_adam(fn, u, p.lower, p.upper, static.polish_steps, lr)
+
+    u, f, evals = jax.vmap(refine)(u0, lr)
+    i = jnp.argmin(f)
+    better = f[i] < fn(res.x)  # the annealer's own cost may come from the coarse field
+    q = jnp.where(better, p.lower + (p.upper - p.lower) * u[i], res.x)
+    return _wrap_yaw(q), jnp.sum(evals).astype(jnp.int32)
+
+
+@jax.named_scope("repair")
+def repair(robot: Robot, static: Static, fld, p: Inputs, q) -> tuple[Answer, jax.Array]:
+    """The verdict at ``q``, or, when ``q`` misses a criterion, at a nearby pose that meets
+    them all: a descent on how far ``q`` misses the criteria (clearance below min_clearance +
+    5 mm, reach error above half of reach_tol, the radius outside its bounds), which may spend
+    some of the reach tolerance on clearance. Returns the answer and the evaluations spent."""
+    answer = verify(robot, static, fld, p, q)
+    if static.repair_steps == 0:
+        return answer, jnp.int32(0)
+    need, tol = p.min_clearance + 0.005, p.reach_tol
+
+    def shortfall(x):
+        kin = robot.kinematics(x, offsets=p.offsets)
+        reach = costs.safe_norm(kin.keypoints[p.arm] - p.target)
+        r = horizontal_radius(kin.keypoints, kin.base)[p.arm]
+        clear = jnp.sum(jax.nn.relu(need - clearances(robot, fld, p, x))) / need
+        radius = jax.nn.relu(p.params.r_min - r) + jax.nn.relu(r - p.params.r_max)
+        return clear + jax.nn.relu(reach - 0.5 * tol) / tol + radius / 0.01
+
+    u0 = (q - p.lower) / (p.upper - p.lower)
+    u, _, evals = anneal_kernels.refine_adam(
+        shortfall, u0, p.lower, p.upper, static.repair_steps, static.polish_lr
+    )
+    repaired = verify(robot, static, fld, p, _wrap_yaw(p.lower + (p.upper - p.lower) * u))
+    take = ~answer.feasible & repaired.feasible
+    pick = jax.tree.map(partial(jnp.where, take), repaired, answer)
+    return pick, evals.astype(jnp.int32)
+
+
+@jax.named_scope("verify")
+def verify(robot: Robot, static: Static, fld, p: Inputs, q) -> Answer:
+    """Every criterion of the pose ``q`` (dof,) and the verdict (``criteria``)."""
+    cost, terms = objective(static, p.params)(q, context(robot, fld, p))
+    kin = robot.kinematics(q, offsets=p.offsets)
+    ak = kin.keypoints[p.arm]
+    d = verdict_clearances(robot, static, fld, p, q)
+    i = jnp.argmin(d)
+    zero = jnp.zeros((), jnp.int32)
+    to_limit = jnp.minimum(q[3:] - p.lower[3:], p.upper[3:] - q[3:])
+    j = jnp.argmin(to_limit)
+    answer = Answer(
+        q=q,
+        cost=cost,
+        terms=terms,
+        keypoint=ak,
+        reach_error=costs.safe_norm(ak - p.target),
+        clearance=d[i],
+        closest_geom=jnp.asarray(robot.verdict_geom(static.voxel))[i],
+        radius=horizontal_radius(kin.keypoints, kin.base)[p.arm],
+        region_violation=region_lib.violation(p.region, q, np.asarray(static.footprint)),
+        region_applied=p.region.far > 0,
+        limit_margin=to_limit[j],
+        limit_joint=j + 3,
+        margins={},
+        feasible=jnp.ones((), bool),
+        trajectory=q[None],
+        waypoint_clearance=d[i][None],
+        reached=jnp.ones((), bool),
+        steps=zero,
+        evaluations=zero,
+    )
+    margin = criteria.margins(answer, thresholds(p))
+    feasible = jnp.all(jnp.stack(list(criteria.met(margin).values())))
+    return answer._replace(margins=margin, feasible=feasible)
+
+
+def thresholds(p: Inputs) -> criteria.Thresholds:
+    return criteria.Thresholds(p.reach_tol, p.min_clearance, p.params.r_min, p.params.r_max)
+
+
+@jax.named_scope("alternatives")
+def alternatives(robot: Robot, static: Static, fld, p: Inputs, res: annealer.Result):
+    """The verdict of the best other annealing chains (the host keeps the feasible, distinct
+    ones as alternatives), or None when the config asks for none."""
+    if not static.alternatives:
+        return None
+    _, idx = jax.lax.top_k(-res.chains_f, static.alternatives)
+    return jax.vmap(lambda qi: verify(robot, static, fld, p, qi))(_wrap_yaw(res.chains_x[idx]))
+
+
+def _wrap_yaw(q):
+    return q.at[..., 2].set(costs.wrap_angle(q[..., 2]))

@@ -1,0 +1,107 @@
+"""The touch-manifold proposal stage: poses whose arm keypoint (AK) lies on the target (TK)
+by construction.
+
+Moving the base by (dx, dy) moves every keypoint by (dx, dy), so for any yaw and arm joints
+the base position that puts AK over TK follows from one forward-kinematics call with the base
+at the origin: ``base_xy = TK_xy - AK_xy(0, 0, yaw, arm)``. The height is matched first, by
+the arm's lift (a slide joint that moves AK straight up, found on the host) or, on robots
+without one, by a few Gauss-Newton steps on the arm joints. Where the height cannot be matched
+within the joint limits the residual stays, and the keypoint term keeps pulling towards reach.
+The annealer then searches (yaw, arm joints) only.
+"""
+
+from __future__ import annotations
+
+import weakref
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from motojax.robot import Robot
+from motojax.solver.inputs import Inputs, Static
+
+# Gauss-Newton steps on the arm joints that match the keypoint's height on robots without a
+# lift; see benchmarks/results/compile-cpu.json for what each costs to compile.
+HEIGHT_STEPS = 3
+_DAMPING = 1e-4  # m^2: keeps the height step finite where the arm cannot change the height
+
+
+def place(robot: Robot, static: Static, p: Inputs, x: jax.Array) -> jax.Array:
+    """(..., dof) configurations on the touch manifold for ``x`` (..., dof - 2) = (yaw, arm
+    joints): height matched, then the base placed so that AK is over TK (clipped into the
+    search box; a pinned base stays where it is pinned)."""
+    lead = x.shape[:-1]
+    flat = x.reshape(-1, x.shape[-1])
+    q = jax.vmap(lambda xi: _place_one(robot, static, p, xi))(flat)
+    return q.reshape(*lead, robot.dof)
+
+
+def _place_one(robot: Robot, static: Static, p: Inputs, x: jax.Array) -> jax.Array:
+    q = jnp.concatenate([jnp.zeros(2, x.dtype), x])
+    q = _match_height(robot, static, p, q)
+    ak = _keypoint(robot, p, q)
+    base = jnp.clip(p.target[:2] - ak[:2], p.lower[:2], p.upper[:2])
+    pinned = (p.upper[0] - p.lower[0]) < 1e-3
+    base = jnp.where(pinned, 0.5 * (p.lower[:2] + p.upper[:2]), base)
+    return q.at[:2].set(base)
+
+
+def _keypoint(robot: Robot, p: Inputs, q: jax.Array) -> jax.Array:
+    return robot.kinematics(q, offsets=p.offsets).keypoints[p.arm]
+
+
+def _match_height(robot: Robot, static: Static, p: Inputs, q: jax.Array) -> jax.Array:
+    if all(j >= 0 for j, _ in static.lifts):  # AK's height is linear in the lift
+        joint = jnp.asarray([j for j, _ in static.lifts])[p.arm]
+        gain = jnp.asarray([g for _, g in static.lifts], q.dtype)[p.arm]
+        dz = p.target[2] - _keypoint(robot, p, q)[2]
+        lift = jnp.clip(q[joint] + dz / gain, p.lower[joint], p.upper[joint])
+        return q.at[joint].set(lift)
+    arm = jnp.arange(robot.dof) >= 3
+
+    def height(qi):
+        return _keypoint(robot, p, qi)[2]
+
+    for _ in range(HEIGHT_STEPS):
+        z, grad = jax.value_and_grad(height)(q)
+        grad = jnp.where(arm, grad, 0.0)
+        q = q + grad * (p.target[2] - z) / (grad @ grad + _DAMPING)
+        q = jnp.where(arm, jnp.clip(q, p.lower, p.upper), q)
+    return q
+
+
+_LIFTS: weakref.WeakKeyDictionary = weakref.WeakKeyDictionary()
+
+
+def lifts(robot: Robot) -> tuple[tuple[int, float], ...]:
+    """Per arm, ``(index into q, gain)`` of a joint that moves that arm's keypoint straight up
+    by ``gain`` per unit whatever the other joints are (a lift), or ``(-1, 0.0)``. Found from
+    finite differences at random configurations (base at the origin)."""
+    if robot not in _LIFTS:
+        _LIFTS[robot] = _find_lifts(robot)
+    return _LIFTS[robot]
+
+
+def _find_lifts(robot: Robot) -> tuple[tuple[int, float], ...]:
+    rng = np.random.default_rng(0)
+    q = rng.uniform(robot.lower, robot.upper, (32, robot.dof)).astype(np.float64)
+    q[:, :3] = 0.0
+    keypoints = jax.jit(robot.keypoints)
+    base = np.asarray(keypoints(q.astype(np.float32)), np.float64)  # (32, K, 3)
+    found = []
+    for k in range(robot.num_arms):
+        pick = (-1, 0.0)
+        for j in range(3, robot.dof):
+            step = 0.01 * max(float(robot.upper[j] - robot.lower[j]), 1e-3)
+            moved = q.copy()
+            moved[:, j] = np.where(q[:, j] + step <= robot.upper[j], q[:, j] + step, q[:, j] - step)
+            d = np.asarray(keypoints(moved.astype(np.float32)), np.float64)[:, k] - base[:, k]
+            d /= (moved[:, j] - q[:, j])[:, None]
+            gain = d[:, 2]
+            if np.all(np.abs(d[:, :2]) < 1e-2) and np.all(np.abs(gain - gain.mean()) < 1e-2):
+                if abs(gain.mean()) > 0.5:
+                    pick = (j, float(np.round(gain.mean(), 4)))
+                    break
+        found.append(pick)
+    return tuple(found)
