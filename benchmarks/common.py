@@ -58,16 +58,16 @@ def full_solver_config() -> mj.SolverConfig:
 
 
 def quick_solver_config() -> mj.SolverConfig:
-    """A small solver for ``--quick`` smoke runs: no local search, short trajectories (compiled
-    cold in ~22 s against ~40 s for the defaults on the 2-core CPU); not the reference answers."""
+    """A small solver for ``--quick`` smoke runs: no local search, short trajectories (a quicker
+    compile); not the reference answers."""
     return mj.SolverConfig(
-        num_chains=16,
-        proposals_per_chain=32,
-        max_steps=20,
-        patience=10,
+        num_chains=8,
+        proposals_per_chain=16,
+        max_steps=12,
+        patience=6,
         anneal=dataclasses.replace(mj.SolverConfig().anneal, local_steps=0),
         trajectory_steps=4,
-        waypoint_proposals=32,
+        waypoint_proposals=16,
     )
 
 
@@ -275,6 +275,8 @@ def _jsonable(value: Any) -> Any:
         return None
     if isinstance(value, Path):
         return str(value)
+    if dataclasses.is_dataclass(value) and not isinstance(value, type):
+        return _jsonable(dataclasses.asdict(value))
     return value
 
 

@@ -71,7 +71,10 @@ def measure(name: str, quick: bool) -> dict:
 
 def main(argv: Sequence[str] | None = None) -> dict:
     args = common.parse_args(__doc__, argv)
-    rows = [measure(name, args.quick) for name in common.progress(("stretch", "holonomic_arm"), "compile")]
+    rows = [
+        measure(name, args.quick)
+        for name in common.progress(("stretch", "holonomic_arm"), "compile")
+    ]
     summary = {f"{r['robot']}_seconds": r["seconds"] for r in rows}
     summary["any_recompile_on_new_scene"] = any(r["recompiled"] for r in rows)
     config = {"solver": "defaults" if not args.quick else "quick (16 x 32, 10 steps)"}

@@ -3,8 +3,10 @@ scene) against the navigation-stack baseline ``baselines.naive_standoff``.
 
 Problems: every target of the 5 families for seeds 0-6 (103 problems), Stretch starting at
 home at the origin. A problem succeeds when the answer is geometrically valid
-(``result.feasible``: reach error <= reach_tol, dense-point clearance >= eps0, arm radius
-within [r_min, r_max]), as judged by the solver's own verification for both methods. A scene's
+(``result.feasible``: reach error <= reach_tol, clearance of the exact geometry >= min_clearance,
+arm radius within [r_min, r_max]), as judged by the solver's own verification for both methods.
+Where ``benchmarks.oracle`` has labelled the problems (``oracle-<backend>.json`` beside the
+results), the summary also gives the solvable fraction and each method's success on them. A scene's
 targets go in calls of ``PAD`` (one call for scenes of up to 4 targets, two for 5), padded with
 repeats of the last target (not scored), so every call has one shape and one program.
 
@@ -13,11 +15,13 @@ repeats of the last target (not scored), so every call has one shape and one pro
 
 from __future__ import annotations
 
+import json
 import statistics
 from collections import Counter
 from collections.abc import Sequence
 from typing import Any
 
+import jax
 import numpy as np
 
 import motojax as mj
@@ -111,6 +115,25 @@ def family_rows(problems: list[dict[str, Any]]) -> list[dict[str, Any]]:
     return rows
 
 
+def oracle_labels(out_dir) -> dict[tuple, dict[str, Any]]:
+    """(family, seed, target) -> the oracle's row, from ``oracle-<backend>.json`` beside these
+    results (``benchmarks.oracle``: solvable or not, independently of the annealer); empty
+    when the oracle has not been run."""
+    path = out_dir / f"oracle-{jax.default_backend()}.json"
+    if not path.exists():
+        return {}
+    rows = json.loads(path.read_text())["rows"]
+    return {(r["family"], r["seed"], r["target"]): r for r in rows}
+
+
+def with_labels(problems: list[dict[str, Any]], labels: dict) -> None:
+    """Each problem's ``solvable`` (None where the oracle has no label for it)."""
+    for p in problems:
+        row = labels.get((p["family"], p["seed"], p["target"]))
+        p["solvable"] = None if row is None else bool(row["solvable"])
+        p["oracle_reason"] = None if row is None else row["oracle_reason"]
+
+
 def summarize(problems: list[dict[str, Any]], compile_s: float) -> dict[str, Any]:
     n = len(problems)
     out: dict[str, Any] = {
@@ -128,6 +151,13 @@ def summarize(problems: list[dict[str, Any]], compile_s: float) -> dict[str, Any
     for who in ("motojax", "naive"):
         kinds = Counter(k for p in problems for k in _reason_kinds(p[f"{who}_reason"]))
         out[f"failures_{who}"] = dict(kinds)
+    labelled = [p for p in problems if p.get("solvable") is not None]
+    solvable = [p for p in labelled if p["solvable"]]
+    out["labelled"] = len(labelled)
+    out["solvable"] = len(solvable) / len(labelled) if labelled else None
+    for who in ("motojax", "naive"):
+        hits = sum(p[f"{who}_success"] for p in solvable)
+        out[f"success_{who}_of_solvable"] = hits / len(solvable) if solvable else None
     return out
 
 
@@ -145,7 +175,10 @@ def main(argv: Sequence[str] | None = None) -> dict[str, Any]:
         rows, c = run_scene(family, seed, quick, voxel, pad)
         problems += rows
         compile_s += c
+    labels = oracle_labels(args.out)
+    with_labels(problems, labels)
     config = {
+        "oracle": f"labels from oracle-{jax.default_backend()}.json ({len(labels)} problems)",
         "robot": ROBOT,
         "families": list(families),
         "seeds": list(seeds),
@@ -155,7 +188,7 @@ def main(argv: Sequence[str] | None = None) -> dict[str, Any]:
         "solver_config": common.solver_config(quick).__dict__,
         "naive": "standoff (r_min + r_max) / 2, 72 poses on the circle, arm search 5 x 2048",
         "start": "robot home at the origin",
-        "success": "result.feasible (reach, dense clearance, margin)",
+        "success": "result.feasible (reach, clearance >= min_clearance, margin, region)",
         "warm_up": "naive baseline run once untimed; motojax compile reported apart",
     }
     notes = (

@@ -5,9 +5,16 @@ the arm keypoint touches the target keypoint, the robot clears the scene, keeps 
 moves smoothly from where it starts.
 """
 
-from motojax import _cache  # noqa: F401 (on import: JAX's persistent cache)
-from motojax import anneal, costs, keypoints, region, scenes
+from motojax import (
+    _cache,  # noqa: F401 (on import: JAX's persistent cache)
+    anneal,
+    costs,
+    keypoints,
+    region,
+    scenes,
+)
 from motojax.anneal import AnnealConfig
+from motojax.pipeline import dock_from_views
 from motojax.problem import DockingProblem, DockingResult, SolverConfig
 from motojax.robot import Robot, load_robot
 from motojax.scene import Scene
@@ -31,6 +38,7 @@ __all__ = [
     "SolverConfig",
     "anneal",
     "costs",
+    "dock_from_views",
     "evaluate",
     "keypoints",
     "load_robot",

@@ -69,10 +69,14 @@ def build_parser() -> argparse.ArgumentParser:
     parser.add_argument("--debug", action="store_true", help="show tracebacks on errors")
     parser.add_argument("-v", "--verbose", action="store_true", help="log progress details")
     parser.add_argument("-q", "--quiet", action="store_true", help="no progress lines on stderr")
-    sub = parser.add_subparsers(dest="command", metavar="{demo,solve,bench}")
+    from motojax import pipeline
+
+    sub = parser.add_subparsers(dest="command", metavar="{demo,solve,dock-views,bench,serve}")
     _add_demo(sub)
     _add_solve(sub)
+    pipeline.add_parser(sub)
     _add_bench(sub)
+    _add_serve(sub)
     return parser
 
 
@@ -146,6 +150,12 @@ def _add_solve(sub) -> None:
     p.add_argument("--glb", metavar="GLB", help="also write the scene and robot as GLB")
     _common(p)
     p.set_defaults(func=run_solve)
+
+
+def _add_serve(sub) -> None:
+    from motojax import serve  # imports Ray only when the command runs
+
+    _common(serve.add_parser(sub))
 
 
 def _add_bench(sub) -> None:

@@ -63,7 +63,9 @@ class DockingProblem:
             object.__setattr__(self, "start", None)
         elif self.start is not None:
             if isinstance(self.start, str):
-                raise ValueError(f"start must be a configuration, None or 'home', got {self.start!r}")
+                raise ValueError(
+                    f"start must be a configuration, None or 'home', got {self.start!r}"
+                )
             start = np.asarray(self.start, dtype=np.float64)
             if start.ndim != 1 or not np.all(np.isfinite(start)):
                 raise ValueError(f"start must be a 1-D finite configuration, got {self.start!r}")
@@ -95,18 +97,20 @@ def check_region(region: Any) -> None:
         )
 
 
-# The docking annealer: a short, wide search with Adam refinements (the generic AnnealConfig
-# defaults are SciPy's, for long runs on small problems); see benchmarks/results/stages-cpu.json.
+# The docking annealer on the touch manifold: a short search with Adam refinements that stops
+# early once its best pose looks feasible (the generic AnnealConfig defaults are SciPy's, for
+# long runs on small problems); see benchmarks/results/generalisation-cpu.json.
 DOCKING_ANNEAL = AnnealConfig(
-    num_chains=64,
-    proposals_per_chain=64,
-    max_steps=30,
-    patience=6,
+    num_chains=16,
+    proposals_per_chain=16,
+    max_steps=40,
+    patience=4,
+    hard_patience=12,
     tol=1e-4,
     initial_temp=50.0,
     local_every=10,
-    local_steps=30,
-    local_chains=8,
+    local_steps=10,
+    local_chains=4,
     local_method="adam",
     local_lr=0.01,
 )
@@ -143,6 +147,8 @@ class SolverConfig:
         an infeasible answer when it finds a feasible one nearby (0 = off).
     trajectory_steps (T), max_base_step (m, rad), max_joint_step (rad or m),
         waypoint_proposals: Algorithm 1.
+    max_base_speed (m/s), max_base_accel (m/s^2), max_yaw_rate (rad/s), max_joint_speed (rad/s
+        or m/s): the limits ``result.trajectory_time`` keeps between consecutive waypoints.
     alternatives: up to this many other feasible docking poses, each at least
         min_separation (m) from the others in base position.
     problems_per_pass: ``solve_batch`` solves its problems in passes of at most this many
@@ -168,16 +174,20 @@ class SolverConfig:
     proposals_per_chain: int | None = None
     max_steps: int | None = None
     patience: int | None = None
-    polish_steps: int = 200
+    polish_steps: int = 40
     polish_lr: float = 0.001
     repair_steps: int = 100
-    waypoint_proposals: int = 256
+    waypoint_proposals: int = 32
     alternatives: int = 3
     min_separation: float = 0.3
     problems_per_pass: int | None = None
     trajectory_steps: int = 24
     max_base_step: float = 0.15
     max_joint_step: float = 0.25
+    max_base_speed: float = 0.5
+    max_base_accel: float = 0.5
+    max_yaw_rate: float = 1.0
+    max_joint_speed: float = 1.0
 
     def __post_init__(self):
         def put(name, value):
@@ -185,7 +195,8 @@ class SolverConfig:
 
         for name in ("eps0", "min_clearance", "contact_radius", "query_inflation"):
             put(name, V.positive(name, getattr(self, name), allow_zero=True))
-        for name in ("reach_tol", "search_radius", "max_base_step", "max_joint_step"):
+        limits = ("max_base_speed", "max_base_accel", "max_yaw_rate", "max_joint_speed")
+        for name in ("reach_tol", "search_radius", "max_base_step", "max_joint_step", *limits):
             put(name, V.positive(name, getattr(self, name)))
         put("polish_lr", V.positive("polish_lr", self.polish_lr))
         put("min_separation", V.positive("min_separation", self.min_separation, allow_zero=True))
@@ -234,8 +245,9 @@ class DockingResult:
     ("" when feasible).  report: every criterion with its value, threshold and margin.
     alternatives: other feasible docking poses (DockingResults), far apart in base position.
     terms: each cost term at ``q``.  cost: their sum.
-    trajectory: (T+1, dof) from the start to ``q``.  stats: evaluations, steps, seconds,
-    compile_seconds.
+    trajectory: (T+1, dof) from the start to ``q``.  trajectory_time: (T+1,) seconds at which
+    each waypoint is reached within the config's speed and acceleration limits.  stats:
+    evaluations, steps, seconds, compile_seconds.
     """
 
     q: np.ndarray
@@ -255,6 +267,7 @@ class DockingResult:
     stats: dict[str, Any]
     report: dict[str, Any] = field(default_factory=dict)
     alternatives: list[DockingResult] = field(default_factory=list)
+    trajectory_time: np.ndarray = field(default_factory=lambda: np.zeros(0))
 
     def to_dict(self) -> dict[str, Any]:
         """JSON-ready dictionary."""

@@ -17,16 +17,17 @@ SMALL = dict(
     proposals_per_chain=16,
     max_steps=6,
     trajectory_steps=4,
-    anneal=mj.AnnealConfig(**{**vars(mj.SolverConfig().anneal), "local_chains": 2, "local_steps": 5}),
+    anneal=mj.AnnealConfig(
+        **{**vars(mj.SolverConfig().anneal), "local_chains": 2, "local_steps": 5}
+    ),
 )
 
-QUICK = dict(
-    num_chains=16,
-    proposals_per_chain=32,
-    max_steps=20,
-    anneal=mj.AnnealConfig(**{**vars(mj.SolverConfig().anneal), "local_steps": 0}),
+QUICK = dict(  # JSON-ready: passed to a subprocess
+    num_chains=8,
+    proposals_per_chain=16,
+    max_steps=12,
     trajectory_steps=4,
-    waypoint_proposals=32,
+    waypoint_proposals=16,
 )
 
 SOLVE_SCRIPT = """
@@ -73,11 +74,11 @@ def two_processes(tmp_path_factory):
 
 def test_second_process_loads_the_solver_untraced(two_processes):
     cache, (cold, cold_log), (warm, warm_log) = two_processes
-    assert (cold["compiled"], cold["loaded"]) == (1, 0) and _traced(cold_log, "_dock_many")
+    assert (cold["compiled"], cold["loaded"]) == (1, 0) and _traced(cold_log, "dock_many")
     assert len(list((cache / "programs").glob("dock_many-*.bin"))) == 1
     assert (warm["compiled"], warm["loaded"]) == (0, 1)
-    assert not _traced(warm_log, "_dock_many"), warm_log
-    assert "Compiling jit(_dock_many)" not in warm_log
+    assert not _traced(warm_log, "dock_many"), warm_log
+    assert "Compiling jit(dock_many)" not in warm_log
     assert warm["q"] == cold["q"]
     assert warm["compile"] < 0.25 * cold["compile"], (cold["compile"], warm["compile"])
 

@@ -9,6 +9,7 @@ import trimesh
 from scipy.spatial.transform import Rotation
 
 from motojax import keypoints as kp
+from motojax.keypoints import geometry, selection
 
 # --------------------------------------------------------------------------------------------
 # Helpers and NumPy references
@@ -167,10 +168,10 @@ def test_vote_compiles_once_per_shape():
     rng = np.random.default_rng(5)
     candidates, points = clustered_vote_inputs(rng, n_points=3000)
     kp.vote(candidates, points, 0.05, chunk=1000)
-    size = kp._vote_batch._cache_size()
+    size = geometry._vote_batch._cache_size()
     kp.vote(candidates + 0.01, points[::-1], 0.07, chunk=1000)
     kp.vote(candidates, points[:2500], 0.07, chunk=1000)  # same number of chunks after padding
-    assert kp._vote_batch._cache_size() == size
+    assert geometry._vote_batch._cache_size() == size
 
 
 def test_vote_million_points():
@@ -401,9 +402,9 @@ def test_draw_marks_renders_readable_digits():
     assert marked.dtype == np.uint8 and marked.shape == image.shape
     assert np.all(image == 90)  # the input is untouched
     black = np.all(marked == 0, axis=-1)
-    glyph = np.array([[c == "1" for c in row] for row in kp._GLYPHS["7"]])
+    glyph = np.array([[c == "1" for c in row] for row in selection._GLYPHS["7"]])
     np.testing.assert_array_equal(black[37:44, 38:43], glyph)  # scale 1: 7 x 5 at the centre
-    assert np.all(marked[40, 40 - 7] == kp._MARK_RING)  # radius 7 at scale 1
+    assert np.all(marked[40, 40 - 7] == selection._MARK_RING)  # radius 7 at scale 1
     assert np.any(black[95:106, 110:130]) and not np.any(black[60:80, 60:80])
 
 
@@ -411,7 +412,7 @@ def test_draw_marks_default_labels_and_clipping():
     image = np.full((480, 640, 3), 90, dtype=np.uint8)
     marked = kp.draw_marks(image, np.array([[0, 0], [639.4, 479.6], [320, 240]]))
     assert np.any(marked[:5, :5] != 90) and np.any(marked[-5:, -5:] != 90)
-    assert np.any(np.all(marked[220:260, 300:340] == kp._MARK_FILL, axis=-1))
+    assert np.any(np.all(marked[220:260, 300:340] == selection._MARK_FILL, axis=-1))
 
 
 def test_selectors():
@@ -480,11 +481,11 @@ ERRORS = [
     (lambda: kp.backproject(PIX, DEPTH, np.stack([np.eye(3)] * 3), np.eye(4)), "K must be"),
     (lambda: kp.backproject(np.zeros((2, 3)), DEPTH, np.eye(3), np.eye(4)), "pixels must be"),
     (lambda: kp.backproject(PIX, DEPTH, np.eye(3), np.eye(4), depth_trunc=-1), "depth_trunc"),
-    (lambda: kp.vote(CANDS, POINTS, -0.1), r"^tau must be a positive finite number, got -0.1$"),
+    (lambda: kp.vote(CANDS, POINTS, -0.1), r"^tau must be > 0, got -0.1$"),
     (lambda: kp.vote(CANDS, POINTS, 0.0), "tau must be"),
     (lambda: kp.vote(CANDS, POINTS, float("nan")), "tau must be"),
     (lambda: kp.vote(CANDS, POINTS, float("inf")), "tau must be"),
-    (lambda: kp.vote(CANDS, POINTS, 0.1, chunk=0), "chunk must be a positive integer, got 0"),
+    (lambda: kp.vote(CANDS, POINTS, 0.1, chunk=0), "chunk must be an int >= 1, got 0"),
     (lambda: kp.vote(CANDS, np.full((5, 3), np.nan), 0.1), "points must be"),
     (lambda: kp.vote(np.zeros((3, 2)), POINTS, 0.1), "candidates must be"),
     (lambda: kp.target_keypoint([], 0.03), "views must be"),
@@ -497,7 +498,7 @@ ERRORS = [
     (lambda: kp.arm_keypoint_offset([1, 1], DEPTH * np.nan, np.eye(3), np.eye(4)), "depth at"),
     (lambda: kp.arm_keypoint_offset([1, 1], 1.0, np.eye(3), ROT_SCALED), "T_site_cam"),
     (lambda: kp.offset_to_world(np.eye(4), [np.nan, 0, 0]), "offset must be finite"),
-    (lambda: kp.propose(FEATS, MASKS, P_IMG, k=0), "k must be a positive integer, got 0"),
+    (lambda: kp.propose(FEATS, MASKS, P_IMG, k=0), "k must be an int >= 1, got 0"),
     (lambda: kp.propose(FEATS, np.ones((1, 3, 4), bool), P_IMG), "masks must be"),
     (lambda: kp.propose(FEATS, MASKS.astype(int), P_IMG), "masks must be"),
     (lambda: kp.propose(FEATS, MASKS, np.zeros((4, 5, 3))), "points must have shape"),

@@ -10,7 +10,12 @@ import pytest
 from nbclient import NotebookClient
 
 NOTEBOOKS = Path(__file__).resolve().parents[1] / "notebooks"
-NAMES = ("01_quickstart.ipynb", "02_custom_cost_term.ipynb", "03_benchmarks.ipynb")
+NAMES = (
+    "01_quickstart.ipynb",
+    "02_custom_cost_term.ipynb",
+    "03_benchmarks.ipynb",
+    "04_views_to_docking.ipynb",
+)
 
 
 def execute(name: str, monkeypatch=None, **env) -> nbformat.NotebookNode:

@@ -118,3 +118,18 @@ def test_prepare_gives_the_solvers_objective_box_and_verdict(stretch, counter):
     feasible, margins = prep.criteria(np.stack([res.q, q[0, 0]]))
     assert feasible.shape == (2,) and bool(feasible[0]) == res.feasible
     assert margins["clearance"][0] == pytest.approx(res.clearance - config.min_clearance)
+
+
+def test_per_problem_seeds_give_each_problem_its_own_answer(stretch, counter):
+    ps, scene = counter
+    config = mj.SolverConfig(**SMALL)
+    targets = ps.targets[:2]
+    batch = mj.solve_batch(stretch, scene, targets, config=config, seed=[7, 3])
+    seven = mj.solve_batch(stretch, scene, targets, config=config, seed=7)[0]
+    three = mj.solve_batch(stretch, scene, targets[::-1], config=config, seed=3)[0]
+    np.testing.assert_array_equal(batch[0].q, seven.q)
+    np.testing.assert_array_equal(batch[1].q, three.q)
+    with pytest.raises(ValueError, match=r"seed\[1\] must be an int in \[0, 2\*\*31\), got -1"):
+        mj.solve_batch(stretch, scene, targets, config=config, seed=[1, -1])
+    with pytest.raises(ValueError, match="seed must be an int or 2 ints"):
+        mj.solve_batch(stretch, scene, targets, config=config, seed=[1, 2, 3])

@@ -400,3 +400,29 @@ def test_from_rgbd_rejects_bad_input(kwargs, message):
     args = {"depths": np.ones((1, 4, 5)), "intrinsics": K, "camera_poses": np.eye(4), **kwargs}
     with pytest.raises(ValueError, match=message):
         Scene.from_rgbd(**args, voxel_size=0.05)
+
+
+def test_ply_reads_without_open3d_and_pcd_says_how_to_get_it(tmp_path):
+    """A process where `import open3d` fails still reads a PLY cloud; a PCD names the extra."""
+    import subprocess
+    import sys
+
+    import trimesh
+
+    cloud = np.random.default_rng(0).uniform(0, 1, (300, 3))
+    trimesh.PointCloud(cloud).export(tmp_path / "c.ply")
+    (tmp_path / "c.pcd").write_text("# not read\n")
+    code = (
+        "import sys; sys.modules['open3d'] = None\n"
+        "import motojax as mj\n"
+        f"s = mj.Scene.from_file({str(tmp_path / 'c.ply')!r}, voxel_size=0.05, floor_height=None)\n"
+        "print(len(s.points))\n"
+        "try:\n"
+        f"    mj.Scene.from_file({str(tmp_path / 'c.pcd')!r}, voxel_size=0.05)\n"
+        "except Exception as err:\n"
+        "    print(err)\n"
+    )
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True)
+    lines = out.stdout.strip().splitlines()
+    assert lines[0] == "300"
+    assert "pip install 'motojax[io]'" in lines[-1]

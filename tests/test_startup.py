@@ -14,9 +14,9 @@ import numpy as np
 import pytest
 
 import motojax as mj
-from motojax import _cache, scene, solver
-from motojax.solver import build
+from motojax import _cache, scene
 from motojax import robot as robot_module
+from motojax.solver import build
 
 
 @pytest.fixture

@@ -9,6 +9,7 @@ from matplotlib.quiver import Quiver
 
 import motojax as mj
 from motojax import cli, viz
+from motojax.viz import _common as viz_common
 
 
 @pytest.fixture(scope="module")
@@ -66,7 +67,7 @@ def test_topdown_names_objects_arm_lines_and_one_docking_arrow(stretch, kitchen,
     assert arrows["docking heading (yaw)"].N == 1
     along = arrows["base heading (yaw)"]
     gaps = np.hypot(along.X - result.base[0], along.Y - result.base[1])
-    assert np.all(gaps >= viz._ARROW_SPACING - 1e-9)  # no fan around the docking pose
+    assert np.all(gaps >= viz_common._ARROW_SPACING - 1e-9)  # no fan around the docking pose
     plain = viz.plot_topdown(stretch, scene, result)  # a Scene names no objects
     assert len(plain.axes[0].texts) == 0 and "scene points" in _legend(plain)
 
@@ -75,15 +76,15 @@ def test_object_labels_group_a_target_name_by_its_object():
     fake = type("S", (), {})()
     fake.target_names = ["fridge_handle_low", "fridge_handle_high", "drawer_handle"]
     fake.targets = np.array([[1.0, 2.0, 0.5], [1.0, 2.0, 1.5], [0.0, 1.0, 0.7]])
-    labels = viz._object_labels(fake)
+    labels = viz_common._object_labels(fake)
     assert set(labels) == {"fridge_handle", "drawer_handle"}
     np.testing.assert_allclose(labels["fridge_handle"], [1.0, 2.0])
-    assert viz._object_labels(np.zeros((4, 3))) == {}
+    assert viz_common._object_labels(np.zeros((4, 3))) == {}
 
 
 def test_arrow_waypoints_skip_the_crowd_at_the_end():
     xy = np.concatenate([np.linspace([0, 0], [2, 0], 9), np.full((16, 2), [2.0, 0.01])])
-    picked = viz._arrow_waypoints(xy)
+    picked = viz_common._arrow_waypoints(xy)
     assert picked[0] == 0 and np.all(np.linalg.norm(xy[picked] - xy[-1], axis=1) >= 0.25)
     assert np.all(np.diff(xy[picked, 0]) >= 0.25 - 1e-9)
 
@@ -97,7 +98,7 @@ def test_plot_side_png(stretch, kitchen, docked, tmp_path):
     assert path.stat().st_size > 10_000
     legend = _legend(fig)
     assert "link base_link" in legend and "link arm_link" in legend
-    assert f"scene within {viz._SIDE_SLAB:.2f} m of this plane" in legend
+    assert f"scene within {viz_common._SIDE_SLAB:.2f} m of this plane" in legend
 
 
 def test_heatmap_is_lowest_near_the_target(stretch, kitchen, docked, tmp_path):

@@ -67,7 +67,7 @@ def solve_batch(
     targets: Any,
     starts: Any = None,
     config: SolverConfig | None = None,
-    seed: int = 0,
+    seed: int | Sequence[int] = 0,
     *,
     arm: str | int | None = None,
     arm_offset: Any = None,
@@ -79,7 +79,8 @@ def solve_batch(
 
     ``scene`` is one Scene shared by all problems, or a sequence of B Scenes, one per problem
     (many worlds): each is cropped around its target to one grid shape and the B problems
-    still run as one compiled, vmapped call. Problem i uses seed ``seed + i``.
+    still run as one compiled, vmapped call. Problem i uses seed ``seed + i``, or ``seed[i]``
+    when ``seed`` is a sequence of B ints (a robot with several arms: arm j ``seed[i] + j``).
     ``verbose``: progress lines on stderr while the program compiles and the batch runs.
     """
     config = config or SolverConfig()
@@ -105,6 +106,9 @@ def solve_batch(
     ]
     if isinstance(fld, list):
         fld = [f for f in fld for _ in arms]
+    if not isinstance(seed, int | np.integer):
+        per_target = batching.problem_seeds(seed, len(targets))
+        seed = [int(s) + j for s in per_target for j in range(len(arms))]
     out, stats = batching.run(robot, fld, config, problems, seed, extra_terms, verbose)
     results = []
     for b, target in enumerate(targets):

@@ -41,7 +41,13 @@ def dock_many(robot: Robot, static: Static, seeds, fld, problems: Inputs) -> Ans
         one = partial(dock_one, robot, static)
         return jax.vmap(one, in_axes=(0, 0 if batched else None, 0))(keys, fld, problems)
 
+    def alone(xs):  # one problem unbatched: its conditional stages really branch
+        seed, f, problem = xs if batched else (xs[0], fld, xs[1])
+        return dock_one(robot, static, jax.random.key(seed), f, problem)
+
     n, c = seeds.shape[0], static.per_pass
+    if n == 1 or c == 1:
+        return jax.lax.map(alone, (seeds, fld, problems) if batched else (seeds, problems))
     if not c or c >= n:
         return many(seeds, fld, problems)
 
@@ -93,10 +99,20 @@ def compile_count(robot: Robot) -> int:
     return len(_COMPILED.get(robot, {}))
 
 
-def check_seed(seed) -> int:
+def check_seed(seed, name: str = "seed") -> int:
     if isinstance(seed, bool) or not isinstance(seed, int | np.integer) or not 0 <= seed < 2**31:
-        raise ValueError(f"seed must be an int in [0, 2**31), got {seed!r}")
+        raise ValueError(f"{name} must be an int in [0, 2**31), got {seed!r}")
     return int(seed)
+
+
+def problem_seeds(seed, n: int) -> np.ndarray:
+    """(n,) uint32 seeds: ``seed + i`` for an int, or the n given ints, each checked."""
+    if isinstance(seed, int | np.integer) and not isinstance(seed, bool):
+        return check_seed(seed) + np.arange(n, dtype=np.uint32)
+    seeds = list(seed) if isinstance(seed, list | tuple | np.ndarray) else None
+    if seeds is None or len(seeds) != n:
+        raise ValueError(f"seed must be an int or {n} ints (one per problem), got {seed!r}")
+    return np.array([check_seed(s, f"seed[{i}]") for i, s in enumerate(seeds)], np.uint32)
 
 
 def run(
@@ -111,11 +127,12 @@ def run(
     """Solve a list of problems in one compiled call; returns host arrays and the stats
     (seconds, compile_seconds, program: "compiled" / "loaded" / "memory", batch, per_pass).
 
-    Problem i draws its randomness from ``seed + i``. ``fld``: a shared field, or a list of
+    Problem i draws its randomness from ``seed + i`` (``seed`` an int) or ``seed[i]`` (a
+    sequence of ints). ``fld``: a shared field, or a list of
     fields of one shape, one per problem (many worlds). ``verbose``: progress lines on stderr
     while a program compiles and while a batch of several problems runs.
     """
-    seed = check_seed(seed)
+    given = problem_seeds(seed, len(problems))
     static = static_settings(robot, config, extra_terms)
     voxel = float(np.asarray((fld[0] if isinstance(fld, list) else fld).voxel_size))
     n = len(problems)
@@ -128,7 +145,7 @@ def run(
         coarsen=coarsen_factor(voxel),
         per_pass=0 if per_pass == size else per_pass,
     )
-    seeds = seed + np.arange(size, dtype=np.uint32)
+    seeds = np.concatenate([given, np.repeat(given[-1:], size - n)])
     batch = stack(problems + problems[-1:] * (size - n))  # padded rows are discarded
     if isinstance(fld, list):
         fld = jax.tree.map(lambda *a: jnp.stack(a), *(fld + fld[-1:] * (size - n)))

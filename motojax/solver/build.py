@@ -28,7 +28,7 @@ def static_settings(robot: Robot, config: SolverConfig, extra_terms) -> Static:
         anneal=config.anneal,
         trajectory_steps=config.trajectory_steps,
         waypoint_proposals=config.waypoint_proposals,
-        alternatives=min(16, config.num_chains) if config.alternatives else 0,
+        alternatives=min(2 * config.alternatives, config.num_chains),
         polish_steps=config.polish_steps,
         polish_lr=config.polish_lr,
         repair_steps=config.repair_steps,
@@ -227,13 +227,14 @@ def _half(robot: Robot, config: SolverConfig) -> float:
 
 
 def _window_shape(robot, config, voxel: float, xy: np.ndarray) -> tuple[int, int, int]:
-    """One site's window in voxels, times the smallest power of two that covers the sites'
-    spread (nearby spreads share a program), by the robot's height."""
+    """A square window: one site's window in voxels, times the smallest power of two that covers
+    the sites' spread along either axis (nearby spreads share a program), by the robot's
+    height."""
     half = _half(robot, config)
     n_one = int(np.ceil(2.0 * half / voxel)) + 1
-    cells = np.ceil((np.ptp(xy, axis=0) + 2.0 * half) / voxel) + 1
-    n_xy = [n_one * (1 << max(0, int(np.ceil(np.log2(c / n_one))))) for c in cells]
-    return n_xy[0], n_xy[1], int(np.ceil((robot.extent[1] + 0.1) / voxel)) + 1
+    cells = np.ceil((np.ptp(xy, axis=0).max() + 2.0 * half) / voxel) + 1
+    n_xy = n_one * (1 << max(0, int(np.ceil(np.log2(cells / n_one)))))
+    return n_xy, n_xy, int(np.ceil((robot.extent[1] + 0.1) / voxel)) + 1
 
 
 def _cut(scene: Scene, xy: np.ndarray, shape: tuple[int, int, int]) -> field_lib.Field:

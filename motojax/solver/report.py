@@ -8,7 +8,7 @@ import jax
 import numpy as np
 
 from motojax.problem import DockingResult, SolverConfig
-from motojax.solver import criteria
+from motojax.solver import criteria, timing
 from motojax.solver.inputs import Answer
 
 
@@ -29,6 +29,7 @@ def result(robot, config: SolverConfig, out: Answer, i: int, arm: int, target, s
         trajectory_ok=not note,
         trajectory_note=note,
     )
+    res.trajectory_time = timing.timestamps(res.trajectory, config)
     if pick.chains is not None:
         res.alternatives = alternatives(robot, config, pick.chains, arm, target, res)
     return res
@@ -112,6 +113,7 @@ def alternatives(robot, config, chains: Answer, arm, target, best: DockingResult
         candidate = judge(robot, config, one, arm, target, {})
         if candidate.feasible:
             candidate.trajectory = np.stack([best.trajectory[0], candidate.q])
+            candidate.trajectory_time = timing.timestamps(candidate.trajectory, config)
             picked.append(candidate)
             taken.append(xy)
         if len(picked) == config.alternatives:

@@ -32,8 +32,8 @@ from motojax.solver.objective import (
 )
 from motojax.solver.trajectory import trajectory
 
-# Points the polish starts from: the annealer's best and the best other chain ends.
-POLISH_STARTS = 4
+# Points the polish starts from: the annealer's best and the best other chain end.
+POLISH_STARTS = 2
 
 
 def dock_one(robot: Robot, static: Static, key, fld, p: Inputs) -> Answer:
@@ -141,14 +141,17 @@ def repair(robot: Robot, static: Static, fld, p: Inputs, q) -> tuple[Answer, jax
         radius = jax.nn.relu(p.params.r_min - r) + jax.nn.relu(r - p.params.r_max)
         return clear + jax.nn.relu(reach - 0.5 * tol) / tol + radius / 0.01
 
-    u0 = (q - p.lower) / (p.upper - p.lower)
-    u, _, evals = anneal_kernels.refine_adam(
-        shortfall, u0, p.lower, p.upper, static.repair_steps, static.polish_lr
-    )
-    repaired = verify(robot, static, fld, p, _wrap_yaw(p.lower + (p.upper - p.lower) * u))
-    take = ~answer.feasible & repaired.feasible
-    pick = jax.tree.map(partial(jnp.where, take), repaired, answer)
-    return pick, evals.astype(jnp.int32)
+    def fix(answer):
+        u0 = (q - p.lower) / (p.upper - p.lower)
+        u, _, evals = anneal_kernels.refine_adam(
+            shortfall, u0, p.lower, p.upper, static.repair_steps, static.polish_lr
+        )
+        repaired = verify(robot, static, fld, p, _wrap_yaw(p.lower + (p.upper - p.lower) * u))
+        pick = jax.tree.map(partial(jnp.where, repaired.feasible), repaired, answer)
+        return pick, evals.astype(jnp.int32)
+
+    # a real branch when one problem runs alone (a CPU pass); under vmap both sides run
+    return jax.lax.cond(answer.feasible, lambda a: (a, jnp.int32(0)), fix, answer)
 
 
 @jax.named_scope("verify")

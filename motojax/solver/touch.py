@@ -63,11 +63,13 @@ def _match_height(robot: Robot, static: Static, p: Inputs, q: jax.Array) -> jax.
     def height(qi):
         return _keypoint(robot, p, qi)[2]
 
+    # The steps are constants to a caller's gradient (no second derivatives of the kinematics
+    # to compile): the keypoint term carries the height the gradient then misses.
     for _ in range(HEIGHT_STEPS):
-        z, grad = jax.value_and_grad(height)(q)
+        z, grad = jax.value_and_grad(height)(jax.lax.stop_gradient(q))
         grad = jnp.where(arm, grad, 0.0)
-        q = q + grad * (p.target[2] - z) / (grad @ grad + _DAMPING)
-        q = jnp.where(arm, jnp.clip(q, p.lower, p.upper), q)
+        step = grad * (p.target[2] - z) / (grad @ grad + _DAMPING)
+        q = q + jax.lax.stop_gradient(jnp.clip(q + step, p.lower, p.upper) - q) * arm
     return q
 
 

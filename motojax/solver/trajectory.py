@@ -13,7 +13,7 @@ from motojax.solver.objective import clearances, context, objective, verdict_cle
 
 # Waypoint proposals per step that get the verdict's clearance check (the rest are ranked by
 # the objective only); see benchmarks/results/stages-cpu.json.
-DENSE_WAYPOINTS = 16
+DENSE_WAYPOINTS = 8
 
 
 def delta(a, b):
