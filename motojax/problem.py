@@ -131,7 +131,8 @@ class SolverConfig:
     query_inflation: the collision cost reads each query point as a sphere of this fraction of
         its covering radius (1 = conservative for the whole surface, 0 = bare points as in the
         paper); the answer is always verified with the robot's exact geometry.
-    search_radius: half-width of the base search window around the target (m).
+    search_radius: half-width of the base search window around the target (m); it also sizes
+        the field window the program reads, so it is a shape-fixing setting.
     search: "touch" (default): the annealer proposes yaw and arm joints and the base follows in
         closed form so that AK touches TK (``motojax.solver.touch``); "box": it searches base
         and arm joints over the whole box, as the paper's solver does.
@@ -153,10 +154,9 @@ class SolverConfig:
         min_separation (m) from the others in base position.
     problems_per_pass: ``solve_batch`` solves its problems in passes of at most this many
         (vmapped within a pass, passes one after another), so that device memory grows with the
-        pass, not with B; None = a platform default (2**20 proposals per annealing step on a
-        GPU, one default problem on a CPU, where each then stops at its own patience). Pass
-        sizes of two or more give the answers of one pass; a pass of one can differ from them
-        in float rounding.
+        pass, not with B; None = one problem a pass on a CPU (each stops at its own patience),
+        else 2**20 proposals per annealing step and at most 1,024 problems a pass. Pass sizes of
+        two or more give the answers of one pass; a pass of one runs its problem unbatched.
     """
 
     eps0: float = 0.05

@@ -190,7 +190,6 @@ def test_second_solve_of_the_same_shapes_does_not_recompile(
     changed = mj.SolverConfig(
         eps0=0.04,
         reach_tol=0.03,
-        search_radius=1.2,
         r_min=0.4,
         r_max=0.9,
         weights={"keypoint": 5.0, "collision": 20.0, "smoothness": 0.1, "margin": 2.0},

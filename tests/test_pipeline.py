@@ -114,7 +114,8 @@ def test_prepare_gives_the_solvers_objective_box_and_verdict(stretch, counter):
     np.testing.assert_allclose(np.asarray(total), ref, rtol=1e-6)
     res = mj.solve(stretch, scene, problem, config)
     judged = prep.verify(res.q)
-    assert judged.feasible == res.feasible and judged.clearance == pytest.approx(res.clearance)
+    assert judged.feasible == res.feasible
+    assert judged.clearance == pytest.approx(res.clearance, abs=1e-5)  # whole field vs window
     feasible, margins = prep.criteria(np.stack([res.q, q[0, 0]]))
     assert feasible.shape == (2,) and bool(feasible[0]) == res.feasible
     assert margins["clearance"][0] == pytest.approx(res.clearance - config.min_clearance)

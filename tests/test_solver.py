@@ -172,16 +172,16 @@ def test_passes_give_the_answers_of_one_pass(stretch, family_scenes, family_resu
 
 @pytest.mark.parametrize(
     "size, devices, per_pass, platform, want",
-    [(1024, 1, None, "gpu", 256), (64, 1, None, "gpu", 64), (4096, 4, None, "gpu", 256),
+    [(1024, 1, None, "gpu", 1024), (64, 1, None, "gpu", 64), (4096, 4, None, "gpu", 1024),
      (8, 1, 3, "gpu", 2), (8, 4, 1, "gpu", 4), (12, 4, 5, "gpu", 4), (12, 2, 5, "gpu", 4),
      (1024, 1, None, "cpu", 1), (16, 4, None, "cpu", 4), (8, 1, 4, "cpu", 4)],
 )
 def test_pass_size(size, devices, per_pass, platform, want):
     config = mj.SolverConfig(problems_per_pass=per_pass)
     assert batching.passes(config, size, devices, platform) == want
-    if per_pass is None and platform == "cpu":  # 16 x 64 proposals: four problems a pass
-        light = mj.SolverConfig(num_chains=16)
-        assert batching.passes(light, size, devices, platform) == max(4, devices)
+    if per_pass is None and platform == "gpu":  # heavier problems: fewer a pass
+        heavy = mj.SolverConfig(num_chains=64, proposals_per_chain=64)
+        assert batching.passes(heavy, size, devices, platform) == min(256, size)
 
 
 # The default budget stops early (30 steps, patience 6: a 0.5 s solve); there the seeds spread

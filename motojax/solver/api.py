@@ -94,7 +94,7 @@ def solve_batch(
     starts = [build.check_start(robot, s) for s in starts]
     arms = build.arms(robot, arm)
     check_region(base_region)
-    fld = build.fields(robot, scene, targets, config, starts)
+    fld = build.fields(robot, scene, targets, config)
     worlds = list(scene) if not isinstance(scene, Scene) else [scene] * len(targets)
     per_world = fld if isinstance(fld, list) else [fld] * len(targets)
     problems = [
@@ -110,10 +110,11 @@ def solve_batch(
         per_target = batching.problem_seeds(seed, len(targets))
         seed = [int(s) + j for s in per_target for j in range(len(arms))]
     out, stats = batching.run(robot, fld, config, problems, seed, extra_terms, verbose)
+    windows = [build.window_bounds(f) for f in per_world]
     results = []
     for b, target in enumerate(targets):
         per_arm = [
-            report.result(robot, config, out, b * len(arms) + j, a, target, stats)
+            report.result(robot, config, out, b * len(arms) + j, a, target, stats, windows[b])
             for j, a in enumerate(arms)
         ]
         results.append(report.choose(per_arm))
@@ -159,7 +160,7 @@ def solve_sequence(
 def _solve_pinned(robot, scene, target, start, config, seed, arm, region, verbose):
     arms = build.arms(robot, arm)
     region = build.resolve_region(scene, region)
-    fld = build.world_field(robot, scene, target, config, start)
+    fld = build.world_field(robot, scene, target, config)
     problems = [
         build.inputs(
             robot,
@@ -175,7 +176,10 @@ def _solve_pinned(robot, scene, target, start, config, seed, arm, region, verbos
         for a in arms
     ]
     out, stats = batching.run(robot, fld, config, problems, seed, None, verbose)
-    results = [report.result(robot, config, out, j, a, target, stats) for j, a in enumerate(arms)]
+    window = build.window_bounds(fld)
+    results = [
+        report.result(robot, config, out, j, a, target, stats, window) for j, a in enumerate(arms)
+    ]
     best = report.choose(results)
     best.q[:3] = start[:3]  # base is a view of q
     return best

@@ -171,21 +171,22 @@ def run(
     return out, timing | {"program": program, "batch": n, "per_pass": per_pass}
 
 
-# Proposals per annealing step over all problems of one pass: 2**20 fills a GPU
-# (benchmarks/results/throughput-gpu.json); on a CPU one default problem keeps both cores busy
-# and each problem then stops at its own patience (benchmarks/results/solve_batch-cpu.json).
-PROPOSALS_PER_PASS = {"cpu": 2**12}
-PROPOSALS_PER_PASS_DEFAULT = 2**20
+# An accelerator's pass holds enough problems for 2**20 proposals per annealing step, which fills
+# it (benchmarks/results/throughput-gpu.json), and at most 1,024 problems, whose verdicts bound
+# the memory (benchmarks/results/solve_batch-gpu.json). A CPU runs one problem a pass per
+# device: one already keeps both cores busy, and each then stops at its own patience.
+PROPOSALS_PER_PASS = 2**20
+PROBLEMS_PER_PASS = 1024
 
 
 def passes(config: SolverConfig, size: int, devices: int, platform: str) -> int:
     """Problems per pass for a padded batch of ``size`` on ``devices`` devices of ``platform``:
     the largest divisor of ``size`` that is a multiple of ``devices`` and at most
-    ``config.problems_per_pass`` (default: enough problems for the platform's proposals per
-    annealing step, ``PROPOSALS_PER_PASS``), never fewer than one per device."""
-    proposals = PROPOSALS_PER_PASS.get(platform, PROPOSALS_PER_PASS_DEFAULT)
-    want = config.problems_per_pass or proposals // (config.num_chains * config.proposals_per_chain)
-    want = max(want, devices)
+    ``config.problems_per_pass`` (default: one per device on a CPU, else ``PROPOSALS_PER_PASS``
+    proposals and at most ``PROBLEMS_PER_PASS`` problems), never fewer than one per device."""
+    per_problem = config.num_chains * config.proposals_per_chain
+    default = 1 if platform == "cpu" else min(PROPOSALS_PER_PASS // per_problem, PROBLEMS_PER_PASS)
+    want = max(config.problems_per_pass or default, devices)
     return max(c for c in range(devices, min(size, want) + 1, devices) if size % c == 0)
 
 

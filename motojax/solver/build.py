@@ -193,57 +193,61 @@ def stack(items: Sequence[Inputs]) -> Inputs:
     return jax.tree.map(lambda *a: np.stack(a), *map(pad, items))
 
 
-def world_field(
-    robot: Robot, scene: Scene, target: Any, config: SolverConfig, start: Any = None
-) -> field_lib.Field:
+def world_field(robot: Robot, scene: Scene, target: Any, config: SolverConfig) -> field_lib.Field:
     """The scene's field cut to a window that holds every robot pose the search around
-    ``target`` can reach (and the robot at ``start``, when given). Its shape depends only on
-    the robot, the config, the voxel size and how far the start is from the target, not on the
-    scene's extent, so a new scene does not compile a new program.
+    ``target`` can reach. Its shape depends only on the robot, the config and the voxel size,
+    not on the scene's extent, so a new scene does not compile a new program (trajectory
+    waypoints beyond the window are reported as unchecked, ``report.result``).
 
     The window is cut from the scene's own voxel grid (whole voxels, padded with the far value
     where it leaves the grid), so every voxel keeps its exact value: no field is rebuilt, and
     the field reads the same as the scene's anywhere in the window.
     """
-    xy = _sites(target, start)
-    return _cut(scene, xy, _window_shape(robot, config, _voxel(scene), xy))
+    box = _extent(robot, config, [target])
+    return _cut(scene, box, _window_shape(robot, config, _voxel(scene), box))
 
 
 def _voxel(scene: Scene) -> float:
     return float(np.asarray(scene.field.voxel_size))
 
 
-def _sites(target, start) -> np.ndarray:
-    """(n, 2) the horizontal positions a window must hold: the target, and the start's base."""
-    xy = [np.asarray(target, np.float64)[:2]]
-    if start is not None:
-        xy.append(np.asarray(start, np.float64)[:2])
-    return np.stack(xy)
-
-
 def _half(robot: Robot, config: SolverConfig) -> float:
-    """Half-width (m) of the window around one site: the search radius plus the robot's reach."""
+    """Half-width (m) of the window around a target: the search radius plus the robot's reach."""
     return config.search_radius + robot.extent[0] + 0.05
 
 
-def _window_shape(robot, config, voxel: float, xy: np.ndarray) -> tuple[int, int, int]:
-    """A square window: one site's window in voxels, times the smallest power of two that covers
-    the sites' spread along either axis (nearby spreads share a program), by the robot's
-    height."""
+def _extent(robot: Robot, config: SolverConfig, targets) -> np.ndarray:
+    """(2, 2) lower and upper xy corners of what the field must hold for ``targets``: every base
+    pose the search around each target can reach."""
+    t = np.asarray(targets, np.float64).reshape(-1, 3)[:, :2]
     half = _half(robot, config)
-    n_one = int(np.ceil(2.0 * half / voxel)) + 1
-    cells = np.ceil((np.ptp(xy, axis=0).max() + 2.0 * half) / voxel) + 1
-    n_xy = n_one * (1 << max(0, int(np.ceil(np.log2(cells / n_one)))))
+    return np.stack([t.min(axis=0) - half, t.max(axis=0) + half])
+
+
+def _window_shape(robot, config, voxel: float, box: np.ndarray) -> tuple[int, int, int]:
+    """A square window: one target's window in voxels, times the smallest power of two that
+    covers ``box`` along either axis (targets close together share one program), by the
+    robot's height."""
+    n_one = int(np.ceil(2.0 * _half(robot, config) / voxel)) + 1
+    cells = np.ceil(np.max(box[1] - box[0]) / voxel - 1e-6) + 1
+    n_xy = n_one * (1 << max(0, int(np.ceil(np.log2(cells / n_one) - 1e-9))))
     return n_xy, n_xy, int(np.ceil((robot.extent[1] + 0.1) / voxel)) + 1
 
 
-def _cut(scene: Scene, xy: np.ndarray, shape: tuple[int, int, int]) -> field_lib.Field:
-    """The scene's field on a window of ``shape`` voxels centred on the sites ``xy`` (n, 2)."""
+def window_bounds(fld: field_lib.Field) -> np.ndarray:
+    """(2, 2) the xy corners of a field's grid (m)."""
+    origin = np.asarray(fld.origin, np.float64)[:2]
+    size = (np.asarray(np.shape(fld.values)[-3:-1]) - 1) * float(np.asarray(fld.voxel_size))
+    return np.stack([origin, origin + size])
+
+
+def _cut(scene: Scene, box: np.ndarray, shape: tuple[int, int, int]) -> field_lib.Field:
+    """The scene's field on a window of ``shape`` voxels centred on ``box`` (2, 2)."""
     fld = scene.field
     voxel = _voxel(scene)
     origin = np.asarray(fld.origin, np.float64)
     shape = np.asarray(shape)
-    centre = 0.5 * (xy.min(axis=0) + xy.max(axis=0))
+    centre = 0.5 * (box[0] + box[1])
     low = np.array([*(centre - 0.5 * voxel * (shape[:2] - 1)), 0.0])
     start = np.floor((low - origin) / voxel).astype(np.int64)
     src = np.asarray(fld.values)
@@ -255,13 +259,13 @@ def _cut(scene: Scene, xy: np.ndarray, shape: tuple[int, int, int]) -> field_lib
     return fld._replace(values=values, origin=(origin + start * voxel).astype(np.float32))
 
 
-def fields(robot, scene, targets, config, starts):
-    """One field cut to a window around every target and start (``scene`` a Scene), or one
-    window per problem, all of one shape (``scene`` a sequence of Scenes, many worlds)."""
-    sites = [_sites(t, s) for t, s in zip(targets, starts, strict=True)]
+def fields(robot, scene, targets, config):
+    """One field cut to a window around every target (``scene`` a Scene), or one window per
+    target, all of one shape (``scene`` a sequence of Scenes, many worlds)."""
+    boxes = [_extent(robot, config, [t]) for t in targets]
     if isinstance(scene, Scene):
-        xy = np.concatenate(sites)
-        return _cut(scene, xy, _window_shape(robot, config, _voxel(scene), xy))
+        box = _extent(robot, config, targets)
+        return _cut(scene, box, _window_shape(robot, config, _voxel(scene), box))
     scenes_ = list(scene)
     if len(scenes_) != len(targets) or not all(isinstance(s, Scene) for s in scenes_):
         raise ValueError(
@@ -272,7 +276,7 @@ def fields(robot, scene, targets, config, starts):
     if len(voxels) > 1:
         raise ValueError(f"the scenes of one batch must share a voxel_size, got {sorted(voxels)}")
     shapes = [
-        _window_shape(robot, config, _voxel(s), xy) for s, xy in zip(scenes_, sites, strict=True)
+        _window_shape(robot, config, _voxel(s), b) for s, b in zip(scenes_, boxes, strict=True)
     ]
     shape = tuple(np.max(shapes, axis=0))
-    return [_cut(s, xy, shape) for s, xy in zip(scenes_, sites, strict=True)]
+    return [_cut(s, b, shape) for s, b in zip(scenes_, boxes, strict=True)]

@@ -12,8 +12,13 @@ from motojax.solver import criteria, timing
 from motojax.solver.inputs import Answer
 
 
-def result(robot, config: SolverConfig, out: Answer, i: int, arm: int, target, stats: dict):
-    """The DockingResult of row ``i`` of a batch of answers, its trajectory judged too."""
+def result(
+    robot, config: SolverConfig, out: Answer, i: int, arm: int, target, stats: dict, window=None
+):
+    """The DockingResult of row ``i`` of a batch of answers, its trajectory judged too.
+
+    ``window``: the (2, 2) xy corners of the field the program read; waypoints whose robot
+    reaches beyond it were not checked against the scene, and the note says so."""
     pick = jax.tree.map(lambda a: np.asarray(a[i]), out)
     res = judge(robot, config, pick, arm, target, stats)
     clear_wp = pick.waypoint_clearance[1:]
@@ -23,6 +28,16 @@ def result(robot, config: SolverConfig, out: Answer, i: int, arm: int, target, s
     elif clear_wp.size and clear_wp.min() < config.min_clearance:
         k = int(np.argmin(clear_wp)) + 1
         note = f"trajectory waypoint {k} has clearance {clear_wp.min() * 100:.1f} cm"
+    elif window is not None:
+        reach = robot.extent[0]
+        xy = pick.trajectory[:, :2]
+        out_of = np.any((xy - reach < window[0]) | (xy + reach > window[1]), axis=1)
+        if out_of.any():
+            k = np.flatnonzero(out_of)
+            note = (
+                f"trajectory waypoints {k[0]}-{k[-1]} reach beyond the field window around the "
+                f"target (the search radius plus the robot's reach): not checked against the scene"
+            )
     res.stats.update(
         annealing_steps=int(pick.steps),
         evaluations=int(pick.evaluations),
