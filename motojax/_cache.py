@@ -172,6 +172,9 @@ _HOST_ONLY = {
     "_cache.py",
     "_progress.py",
     "_scene_io.py",
+    "_serve_http.py",
+    "serve.py",
+    "urdf.py",
     "baselines.py",
     "cli.py",
     "_checks.py",
@@ -315,6 +318,10 @@ def loaded_count(robot) -> int:
     return len(_LOADED.get(robot, {}))
 
 
+# Whether compile_program stores what it compiles (the test process turns it off: see conftest).
+SAVE_PROGRAMS = True
+
+
 def compile_program(name: str, jitted, robot, static, args):
     """``jitted.lower(robot, static, *args).compile()``, stored in the program cache.
 
@@ -324,7 +331,9 @@ def compile_program(name: str, jitted, robot, static, args):
     JAX still read an old entry of this program, nothing is stored and its old entries are
     removed, so that the next process compiles it afresh.
     """
-    if program_key(name, robot, static, args) is None or _folder("programs") is None:
+    if not SAVE_PROGRAMS or program_key(name, robot, static, args) is None:
+        return jitted.lower(robot, static, *args).compile()
+    if _folder("programs") is None:
         return jitted.lower(robot, static, *args).compile()
     hits = _XLA_HITS[0]
     with _no_xla_cache_writes():

@@ -20,6 +20,12 @@ import numpy as np  # noqa: E402
 import pytest  # noqa: E402
 
 import motojax as mj  # noqa: E402
+from motojax import _cache  # noqa: E402
+
+# This process compiles dozens of programs; serialising all of them has aborted XLA late in a
+# long run (in jax.experimental.serialize_executable). The program cache is tested in
+# subprocesses (test_compile_once, test_startup), which store programs as users' processes do.
+_cache.SAVE_PROGRAMS = False
 
 
 def pytest_unconfigure(config):

@@ -22,6 +22,7 @@ from motojax.solver import build
 @pytest.fixture
 def cache_dir(tmp_path, monkeypatch):
     monkeypatch.setenv("MOTOJAX_CACHE_DIR", str(tmp_path))
+    monkeypatch.setattr(_cache, "SAVE_PROGRAMS", True)  # these tests store tiny programs
     return tmp_path
 
 
