@@ -78,6 +78,12 @@ def test_custom_cost_term_runs():
     assert images(nb) >= 4
 
 
+@pytest.mark.slow
+def test_views_notebook_runs():
+    nb = execute("04_views_to_docking.ipynb")
+    assert images(nb) >= 3 and "Traceback" not in outputs_text(nb)
+
+
 def test_benchmarks_notebook_runs_with_the_results_present():
     execute("03_benchmarks.ipynb")
 
