@@ -118,7 +118,7 @@ def test_prepare_gives_the_solvers_objective_box_and_verdict(stretch, counter):
     assert judged.clearance == pytest.approx(res.clearance, abs=1e-5)  # whole field vs window
     feasible, margins = prep.criteria(np.stack([res.q, q[0, 0]]))
     assert feasible.shape == (2,) and bool(feasible[0]) == res.feasible
-    assert margins["clearance"][0] == pytest.approx(res.clearance - config.min_clearance)
+    assert margins["clearance"][0] == pytest.approx(res.clearance - config.min_clearance, abs=1e-5)
 
 
 def test_per_problem_seeds_give_each_problem_its_own_answer(stretch, counter):
