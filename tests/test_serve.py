@@ -6,6 +6,7 @@ answers are compared with load those programs from the test cache.
 """
 
 import contextlib
+import importlib.util
 import io
 import json
 import math
@@ -24,7 +25,10 @@ import pytest
 import motojax as mj
 from motojax.solver import batch_bucket
 
-pytest.importorskip("ray.serve")
+# Ray is only looked up here, never imported: Ray and grpc loaded into the test process have
+# been followed by XLA aborts in later compiles; the service runs in its own process (SERVER).
+if importlib.util.find_spec("ray") is None:
+    pytest.skip("needs ray[serve] (pip install -e '.[serve]')", allow_module_level=True)
 from motojax import serve as service  # noqa: E402
 
 SMALL_KWARGS = {"num_chains": 16, "proposals_per_chain": 32, "max_steps": 10, "trajectory_steps": 4}
