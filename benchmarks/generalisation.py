@@ -18,7 +18,6 @@ independent reference (``benchmarks.reference``), and labelled by the oracle
 
 from __future__ import annotations
 
-import argparse
 import functools
 import math
 import statistics
@@ -380,31 +379,11 @@ def summarize(rows: list[dict[str, Any]]) -> dict[str, Any]:
     return out
 
 
-def parse(argv: Sequence[str] | None) -> argparse.Namespace:
-    p = argparse.ArgumentParser(description=__doc__)
-    p.add_argument("--samples", type=int, default=None, help="oracle samples per problem")
-    p.add_argument(
-        "--limit-seconds",
-        type=float,
-        default=None,
-        help="start no new scene after this many seconds; write what is done",
-    )
-    own, rest = p.parse_known_args(argv)
-    args = common.parse_args(__doc__, rest)
-    args.samples, args.limit_seconds = own.samples, own.limit_seconds
-    return args
-
-
 def main(argv: Sequence[str] | None = None) -> dict[str, Any]:
-    args = parse(argv)
+    args = oracle.parse(argv, __doc__)
     quick = args.quick
     voxel = common.QUICK_VOXEL if quick else common.FULL_VOXEL
-    sizes = {
-        "samples": args.samples or (oracle.QUICK_SAMPLES if quick else oracle.SAMPLES),
-        "judged": oracle.QUICK_JUDGED if quick else oracle.JUDGED,
-        "refined": 1 if quick else oracle.REFINED,
-        "refine_evals": oracle.QUICK_REFINE_EVALS if quick else oracle.REFINE_EVALS,
-    }
+    sizes = oracle.sizes(args)
     jobs = problems(quick)
     samplers: dict[int, oracle.Sampler] = {}
     rows, t0, stopped = [], time.perf_counter(), False

@@ -439,26 +439,35 @@ def summarize(rows: list[dict[str, Any]]) -> dict[str, Any]:
     }
 
 
-def parse(argv: Sequence[str] | None) -> argparse.Namespace:
-    p = argparse.ArgumentParser(description=__doc__)
+def parse(argv: Sequence[str] | None, doc: str | None = None) -> argparse.Namespace:
+    """``--samples`` and ``--limit-seconds`` beside the common benchmark arguments (``doc``:
+    the calling benchmark's description)."""
+    doc = doc or __doc__
+    p = argparse.ArgumentParser(description=doc)
     p.add_argument("--samples", type=int, default=None, help="touch samples per problem")
     p.add_argument("--limit-seconds", type=float, default=None, help="stop after this long")
     own, rest = p.parse_known_args(argv)
-    args = common.parse_args(__doc__, rest)
+    args = common.parse_args(doc, rest)
     args.samples, args.limit_seconds = own.samples, own.limit_seconds
     return args
+
+
+def sizes(args: argparse.Namespace) -> dict[str, int]:
+    """The oracle's sample counts for a (quick or reference) run, as ``label`` takes them."""
+    quick = args.quick
+    return {
+        "samples": args.samples or (QUICK_SAMPLES if quick else SAMPLES),
+        "judged": QUICK_JUDGED if quick else JUDGED,
+        "refined": 1 if quick else REFINED,
+        "refine_evals": QUICK_REFINE_EVALS if quick else REFINE_EVALS,
+    }
 
 
 def main(argv: Sequence[str] | None = None) -> dict[str, Any]:
     args = parse(argv)
     quick = args.quick
     voxel = common.QUICK_VOXEL if quick else common.FULL_VOXEL
-    sizes = {
-        "samples": args.samples or (QUICK_SAMPLES if quick else SAMPLES),
-        "judged": QUICK_JUDGED if quick else JUDGED,
-        "refined": 1 if quick else REFINED,
-        "refine_evals": QUICK_REFINE_EVALS if quick else REFINE_EVALS,
-    }
+    sizes_ = sizes(args)
     robot = common.robot(docking_suite.ROBOT)
     sampler = Sampler(robot)
     items = problems(quick)
@@ -467,7 +476,7 @@ def main(argv: Sequence[str] | None = None) -> dict[str, Any]:
         if args.limit_seconds and time.perf_counter() - t0 > args.limit_seconds:
             stopped = True
             break
-        rows.append(run_problem(item, quick, voxel, sampler, sizes))
+        rows.append(run_problem(item, quick, voxel, sampler, sizes_))
         r = rows[-1]
         print(
             f"[oracle {i + 1}/{len(items)}] {r['family']} s{r['seed']} {r['target']}: "
@@ -486,7 +495,7 @@ def main(argv: Sequence[str] | None = None) -> dict[str, Any]:
         "min_clearance": MIN_CLEARANCE,
         "judge": "benchmarks.reference (MuJoCo C kinematics, exact primitive distances, KD-tree)",
         "sampler": {
-            **sizes,
+            **sizes_,
             "lift_joint": robot.joint_names[sampler.lift] if sampler.lift >= 0 else None,
             "gauss_newton_steps": sampler.gn_steps,
             "screen": "robot.check_points on the scene's distance field",
