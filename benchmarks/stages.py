@@ -48,8 +48,10 @@ def stage_functions(robot, static, fld) -> dict[str, Any]:
     def polish(p, res):
         return stages.polish(objective.scorers(robot, static, fld, p)[0], res, p, static)[0]
 
-    def repair(p, q):
-        return stages.repair(robot, static, fld, p, q)[0]
+    def repair(p, res, q):  # the verdict, the repair descent where it fails, the judge
+        answer = stages.verify(robot, static, fld, p, q)
+        fixed, _ = stages.repair(robot, static, fld, p, answer)
+        return stages.judge(robot, static, fld, p, answer, fixed, res)[0].q
 
     def trajectory(k, p, q):
         return stages.trajectory(robot, static, k, fld, p, q)[0]
@@ -85,7 +87,7 @@ def measure(robot, config, scene, targets, repeats: int) -> list[dict[str, Any]]
         "anneal_1": (keys, p),
         "anneal_5": (keys, p),
         "polish": (p, res),
-        "repair": (p, q),
+        "repair": (p, res, q),
         "trajectory": (keys, p, q),
         "total": (keys, p),
     }

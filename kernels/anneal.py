@@ -195,13 +195,14 @@ def refine(
 def refine_adam(
     fn: Objective, u0: jax.Array, lower: jax.Array, upper: jax.Array, steps: int, lr: float
 ) -> tuple[jax.Array, jax.Array, jax.Array]:
-    """Projected Adam from one point u0 (d,) in box units: ``steps`` updates starting at about
-    ``lr`` box widths and decaying to lr/100, each followed by a clip into the box; returns the
-    best iterate seen,
-    its value and the number of value-and-gradient evaluations.
+    """Projected Adam from one point u0 (d,) in box units: ``steps`` value-and-gradient
+    evaluations, each followed by an update of about ``lr`` box widths decaying to lr/100 and a
+    clip into the box; returns the best iterate evaluated (u0 included), its value and
+    ``steps``.
 
-    A fixed-length ``scan`` with one gradient in its body: far smaller to compile than the
-    L-BFGS linesearch (whose ``cond`` branches both run under ``vmap``), at a few more steps.
+    A fixed-length ``scan`` with one gradient in its body and no other call of ``fn`` (each
+    call site compiles its own copy of the objective): far smaller to compile than the L-BFGS
+    linesearch (whose ``cond`` branches both run under ``vmap``), at a few more steps.
     """
     objective = _box_objective(fn, lower, upper, 1.0)
     value_and_grad = jax.value_and_grad(objective)
@@ -219,8 +220,5 @@ def refine_adam(
 
     f_dtype = jax.eval_shape(objective, u0).dtype  # float64 costs under x64, float32 points
     init = (u0, opt.init(u0), u0, jnp.asarray(jnp.inf, f_dtype))
-    (u, _, best_u, best_f), _ = jax.lax.scan(body, init, None, length=steps)
-    f_last = objective(u)
-    better = f_last < best_f
-    best_u, best_f = jnp.where(better, u, best_u), jnp.where(better, f_last, best_f)
-    return best_u, best_f, jnp.asarray(steps + 1)
+    (_, _, best_u, best_f), _ = jax.lax.scan(body, init, None, length=steps)
+    return best_u, best_f, jnp.asarray(steps)

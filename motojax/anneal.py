@@ -359,13 +359,13 @@ def step(
     )
 
 
-def _done(state: State, config: AnnealConfig, satisfied=None) -> jax.Array:
+def _done(state: State, config: AnnealConfig, ok=None) -> jax.Array:
     """Whether the run stops: ``max_steps`` spent, or no improvement for ``patience`` steps
-    (``hard_patience`` while ``satisfied(best_x)`` is False, when both are given)."""
+    (``hard_patience`` while ``ok``, whether the best point is satisfactory, is False, when
+    both are given)."""
     stalled = state.stall >= config.patience
-    if satisfied is not None and config.hard_patience is not None:
-        hard = state.stall >= config.hard_patience
-        stalled = (stalled & satisfied(state.best_x)) | hard
+    if ok is not None and config.hard_patience is not None:
+        stalled = (stalled & ok) | (state.stall >= config.hard_patience)
     return (state.step >= config.max_steps) | stalled
 
 
@@ -394,26 +394,35 @@ def run_fn(
     objective = _bind(fn, args)
     k_init, k_loop = jax.random.split(key)
     state = init(k_init, fn, lower, upper, config, args=args, x0=x0)
+    # Whether the best point is satisfactory is computed once per annealing step, in one place
+    # of the program (each call site of ``satisfied`` compiles its own copy of the kinematics).
+    check = satisfied is not None and config.hard_patience is not None
 
-    def epoch(carry: tuple[jax.Array, State]) -> tuple[jax.Array, State]:
-        k, s = carry
+    def epoch(carry):
+        k, s, ok = carry
         k, k_epoch = jax.random.split(k)
         keys = jax.random.split(k_epoch, config.local_every)  # one per step of the epoch
         first = s.step
 
-        def going(s: State) -> jax.Array:
-            return (s.step < first + config.local_every) & ~_done(s, config, satisfied)
+        def going(c) -> jax.Array:
+            s, ok = c
+            return (s.step < first + config.local_every) & ~_done(s, config, ok)
 
-        def anneal_step(s: State) -> State:
-            return _anneal(keys[s.step - first], s, objective, lower, upper, config)
+        def anneal_step(c):
+            s = _anneal(keys[c[0].step - first], c[0], objective, lower, upper, config)
+            return s, (satisfied(s.best_x) if check else None)
 
-        s = jax.lax.while_loop(going, anneal_step, s)
-        return k, _refine(s, objective, lower, upper, config)
+        s, ok = jax.lax.while_loop(going, anneal_step, (s, ok))
+        refined = _refine(s, objective, lower, upper, config)
+        if check:  # a refinement that moved the best point leaves it unjudged until next step
+            ok = ok & (refined.best_f >= s.best_f)
+        return k, refined, ok
 
-    def going(carry: tuple[jax.Array, State]) -> jax.Array:
-        return ~_done(carry[1], config, satisfied)
+    def going(carry) -> jax.Array:
+        return ~_done(carry[1], config, carry[2])
 
-    _, state = jax.lax.while_loop(going, epoch, (k_loop, state))
+    ok0 = jnp.zeros((), bool) if check else None
+    _, state, _ = jax.lax.while_loop(going, epoch, (k_loop, state, ok0))
     return Result(
         x=state.best_x,
         f=state.best_f,

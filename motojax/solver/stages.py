@@ -1,7 +1,8 @@
 """The device stages of one docking solve, each a pure function under ``jax.named_scope``, and
 ``dock_one``, their chain:
 
-    anneal -> polish -> repair -> trajectory -> verify (of the alternatives)
+    anneal -> polish -> verify -> repair -> judge (the repaired pose, the alternatives)
+           -> trajectory
 
 ``verify`` is also the verdict of any given pose (``mj.verify``, ``mj.prepare``).
 """
@@ -42,7 +43,9 @@ def dock_one(robot: Robot, static: Static, key, fld, p: Inputs) -> Answer:
     fn, coarse_fn = scorers(robot, static, fld, p)
     res = anneal(robot, static, k_anneal, coarse_fn, coarse(fld, static.coarsen), p)
     q, polish_evals = polish(fn, res, p, static)
-    answer, repair_evals = repair(robot, static, fld, p, q)
+    answer = verify(robot, static, fld, p, q)
+    fixed, repair_evals = repair(robot, static, fld, p, answer)
+    answer, chains = judge(robot, static, fld, p, answer, fixed, res)
     traj, wp_clear, reached, traj_evals = trajectory(robot, static, k_traj, fld, p, answer.q)
     return answer._replace(
         trajectory=traj,
@@ -50,7 +53,7 @@ def dock_one(robot: Robot, static: Static, key, fld, p: Inputs) -> Answer:
         reached=reached,
         steps=res.steps,
         evaluations=res.evaluations + polish_evals + repair_evals + traj_evals,
-        chains=alternatives(robot, static, fld, p, res),
+        chains=chains,
     )
 
 
@@ -81,7 +84,8 @@ def anneal(robot: Robot, static: Static, key, fn, fld, p: Inputs) -> annealer.Re
         x0=x0,
         satisfied=lambda x: looks_feasible(robot, fld, p, place(x)),
     )
-    return res._replace(x=place(res.x), chains_x=place(res.chains_x))
+    placed = place(jnp.concatenate([res.x[None], res.chains_x]))  # one copy of place
+    return res._replace(x=placed[0], chains_x=placed[1:])
 
 
 def looks_feasible(robot: Robot, fld, p: Inputs, q) -> jax.Array:
@@ -102,7 +106,7 @@ def polish(fn, res: annealer.Result, p: Inputs, static: Static):
     """Decaying projected-Adam descents from the best points of the annealing (its best and the
     best other chains), each at two first step sizes: the annealer's ``local_lr``, which
     crosses wide basins, and the small ``polish_lr``, which follows the narrow valley of poses
-    that touch TK. Returns the best point, the annealer's best included, yaw wrapped, and the
+    that touch TK. Returns the best point evaluated, the starts included, yaw wrapped, and the
     evaluations spent."""
     if static.polish_steps == 0:
         return _wrap_yaw(res.x), jnp.int32(0)
@@ -115,22 +119,21 @@ def polish(fn, res: annealer.Result, p: Inputs, static: Static):
     def refine(u, lr):
         return anneal_kernels.refine_adam(fn, u, p.lower, p.upper, static.polish_steps, lr)
 
+    # each descent's best iterate counts its start, so the best is never worse than res.x
     u, f, evals = jax.vmap(refine)(u0, lr)
-    i = jnp.argmin(f)
-    better = f[i] < fn(res.x)  # the annealer's own cost may come from the coarse field
-    q = jnp.where(better, p.lower + (p.upper - p.lower) * u[i], res.x)
+    q = p.lower + (p.upper - p.lower) * u[jnp.argmin(f)]
     return _wrap_yaw(q), jnp.sum(evals).astype(jnp.int32)
 
 
 @jax.named_scope("repair")
-def repair(robot: Robot, static: Static, fld, p: Inputs, q) -> tuple[Answer, jax.Array]:
-    """The verdict at ``q``, or, when ``q`` misses a criterion, at a nearby pose that meets
-    them all: a descent on how far ``q`` misses the criteria (clearance below min_clearance +
-    5 mm, reach error above half of reach_tol, the radius outside its bounds), which may spend
-    some of the reach tolerance on clearance. Returns the answer and the evaluations spent."""
-    answer = verify(robot, static, fld, p, q)
+def repair(robot: Robot, static: Static, fld, p: Inputs, answer: Answer):
+    """A pose near ``answer.q`` that may meet every criterion when ``answer`` misses one: a
+    descent on how far it misses them (clearance below min_clearance + 5 mm, reach error above
+    half of reach_tol, the radius outside its bounds), which may spend some of the reach
+    tolerance on clearance. Returns the pose (``answer.q`` itself when it is feasible or the
+    repair is off) and the evaluations spent."""
     if static.repair_steps == 0:
-        return answer, jnp.int32(0)
+        return answer.q, jnp.int32(0)
     need, tol = p.min_clearance + 0.005, p.reach_tol
 
     def shortfall(x):
@@ -141,17 +144,30 @@ def repair(robot: Robot, static: Static, fld, p: Inputs, q) -> tuple[Answer, jax
         radius = jax.nn.relu(p.params.r_min - r) + jax.nn.relu(r - p.params.r_max)
         return clear + jax.nn.relu(reach - 0.5 * tol) / tol + radius / 0.01
 
-    def fix(answer):
+    def fix(q):
         u0 = (q - p.lower) / (p.upper - p.lower)
         u, _, evals = anneal_kernels.refine_adam(
             shortfall, u0, p.lower, p.upper, static.repair_steps, static.polish_lr
         )
-        repaired = verify(robot, static, fld, p, _wrap_yaw(p.lower + (p.upper - p.lower) * u))
-        pick = jax.tree.map(partial(jnp.where, repaired.feasible), repaired, answer)
-        return pick, evals.astype(jnp.int32)
+        return _wrap_yaw(p.lower + (p.upper - p.lower) * u), evals.astype(jnp.int32)
 
     # a real branch when one problem runs alone (a CPU pass); under vmap both sides run
-    return jax.lax.cond(answer.feasible, lambda a: (a, jnp.int32(0)), fix, answer)
+    return jax.lax.cond(answer.feasible, lambda q: (q, jnp.int32(0)), fix, answer.q)
+
+
+@jax.named_scope("judge")
+def judge(robot: Robot, static: Static, fld, p: Inputs, answer: Answer, fixed, res):
+    """The verdicts of the repaired pose ``fixed`` and of the best other annealing chains, in
+    one vmapped ``verify`` (each call site compiles its own copy of the verdict). Returns the
+    answer (the repaired one where only it is feasible) and the chains' answers (None when the
+    config asks for no alternatives; the host keeps the feasible, distinct ones)."""
+    _, idx = jax.lax.top_k(-res.chains_f, static.alternatives)
+    poses = jnp.concatenate([fixed[None], _wrap_yaw(res.chains_x[idx])])
+    judged = jax.vmap(lambda qi: verify(robot, static, fld, p, qi))(poses)
+    repaired = jax.tree.map(lambda a: a[0], judged)
+    answer = jax.tree.map(partial(jnp.where, repaired.feasible & ~answer.feasible), repaired, answer)
+    chains = jax.tree.map(lambda a: a[1:], judged) if static.alternatives else None
+    return answer, chains
 
 
 @jax.named_scope("verify")
@@ -193,16 +209,6 @@ def verify(robot: Robot, static: Static, fld, p: Inputs, q) -> Answer:
 
 def thresholds(p: Inputs) -> criteria.Thresholds:
     return criteria.Thresholds(p.reach_tol, p.min_clearance, p.params.r_min, p.params.r_max)
-
-
-@jax.named_scope("alternatives")
-def alternatives(robot: Robot, static: Static, fld, p: Inputs, res: annealer.Result):
-    """The verdict of the best other annealing chains (the host keeps the feasible, distinct
-    ones as alternatives), or None when the config asks for none."""
-    if not static.alternatives:
-        return None
-    _, idx = jax.lax.top_k(-res.chains_f, static.alternatives)
-    return jax.vmap(lambda qi: verify(robot, static, fld, p, qi))(_wrap_yaw(res.chains_x[idx]))
 
 
 def _wrap_yaw(q):

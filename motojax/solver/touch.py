@@ -39,8 +39,7 @@ def place(robot: Robot, static: Static, p: Inputs, x: jax.Array) -> jax.Array:
 
 def _place_one(robot: Robot, static: Static, p: Inputs, x: jax.Array) -> jax.Array:
     q = jnp.concatenate([jnp.zeros(2, x.dtype), x])
-    q = _match_height(robot, static, p, q)
-    ak = _keypoint(robot, p, q)
+    q, ak = _match_height(robot, static, p, q)
     base = jnp.clip(p.target[:2] - ak[:2], p.lower[:2], p.upper[:2])
     pinned = (p.upper[0] - p.lower[0]) < 1e-3
     base = jnp.where(pinned, 0.5 * (p.lower[:2] + p.upper[:2]), base)
@@ -51,26 +50,32 @@ def _keypoint(robot: Robot, p: Inputs, q: jax.Array) -> jax.Array:
     return robot.kinematics(q, offsets=p.offsets).keypoints[p.arm]
 
 
-def _match_height(robot: Robot, static: Static, p: Inputs, q: jax.Array) -> jax.Array:
+def _match_height(robot: Robot, static: Static, p: Inputs, q: jax.Array):
+    """``q`` with AK's height matched to TK's where the joints allow, and AK there."""
     if all(j >= 0 for j, _ in static.lifts):  # AK's height is linear in the lift
         joint = jnp.asarray([j for j, _ in static.lifts])[p.arm]
         gain = jnp.asarray([g for _, g in static.lifts], q.dtype)[p.arm]
-        dz = p.target[2] - _keypoint(robot, p, q)[2]
-        lift = jnp.clip(q[joint] + dz / gain, p.lower[joint], p.upper[joint])
-        return q.at[joint].set(lift)
+        ak = _keypoint(robot, p, q)
+        low, high = jnp.asarray(p.lower)[joint], jnp.asarray(p.upper)[joint]
+        lift = jnp.clip(q[joint] + (p.target[2] - ak[2]) / gain, low, high)
+        # a lift moves AK straight up (``lifts``), so one kinematics call gives AK after it
+        return q.at[joint].set(lift), ak.at[2].add(gain * (lift - q[joint]))
     arm = jnp.arange(robot.dof) >= 3
 
     def height(qi):
         return _keypoint(robot, p, qi)[2]
 
     # The steps are constants to a caller's gradient (no second derivatives of the kinematics
-    # to compile): the keypoint term carries the height the gradient then misses.
-    for _ in range(HEIGHT_STEPS):
+    # to compile): the keypoint term carries the height the gradient then misses. A loop, not
+    # unrolled steps: its body compiles once.
+    def gauss_newton(_, q):
         z, grad = jax.value_and_grad(height)(jax.lax.stop_gradient(q))
         grad = jnp.where(arm, grad, 0.0)
         step = grad * (p.target[2] - z) / (grad @ grad + _DAMPING)
-        q = q + jax.lax.stop_gradient(jnp.clip(q + step, p.lower, p.upper) - q) * arm
-    return q
+        return q + jax.lax.stop_gradient(jnp.clip(q + step, p.lower, p.upper) - q) * arm
+
+    q = jax.lax.fori_loop(0, HEIGHT_STEPS, gauss_newton, q)
+    return q, _keypoint(robot, p, q)
 
 
 _LIFTS: weakref.WeakKeyDictionary = weakref.WeakKeyDictionary()
@@ -101,7 +106,8 @@ def _find_lifts(robot: Robot) -> tuple[tuple[int, float], ...]:
             d = np.asarray(keypoints(moved.astype(np.float32)), np.float64)[:, k] - base[:, k]
             d /= (moved[:, j] - q[:, j])[:, None]
             gain = d[:, 2]
-            if np.all(np.abs(d[:, :2]) < 1e-2) and np.all(np.abs(gain - gain.mean()) < 1e-2):
+            # straight up to float32 precision: ``place`` reads AK's xy from before the lift
+            if np.all(np.abs(d[:, :2]) < 1e-4) and np.all(np.abs(gain - gain.mean()) < 1e-2):
                 if abs(gain.mean()) > 0.5:
                     pick = (j, float(np.round(gain.mean(), 4)))
                     break
