@@ -19,7 +19,7 @@ import numpy as np
 import motojax as mj
 from benchmarks import common
 
-GPU_SIZES = (1024, 4096)  # B = 1 is timed by solver_vs_scipy (one solve at a time)
+GPU_SIZES = (1, 1024, 4096)  # B = 1: a single solve (the same program as ``mj.solve``)
 # B also timed as one vmapped pass, against the default passes (a GPU's 256 problems, a CPU's
 # one problem per pass; not in --quick runs)
 ONE_PASS_B = {"gpu": 1024, "cpu": 16}
@@ -102,6 +102,9 @@ def main(argv: Sequence[str] | None = None) -> dict:
     if refused:
         summary["refused"] = refused[0]
     summary["problems_per_s_best"] = max(r["problems_per_s"] for r in rows)
+    single = [r for r in rows if r["B"] == 1]
+    if single:
+        summary["seconds_single_solve"] = single[0]["seconds_median"]
     for r in rows:
         if r["B"] == one_b:
             summary[f"seconds_B{one_b}_per_pass_{r['per_pass']}"] = r["seconds_median"]
