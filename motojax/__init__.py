@@ -14,6 +14,7 @@ from motojax import (
     scenes,
 )
 from motojax.anneal import AnnealConfig
+from motojax.client import DockingClient, DockingServiceError
 from motojax.pipeline import dock_from_views
 from motojax.problem import DockingProblem, DockingResult, SolverConfig
 from motojax.robot import Robot, load_robot
@@ -30,8 +31,10 @@ from motojax.solver import (
 
 __all__ = [
     "AnnealConfig",
+    "DockingClient",
     "DockingProblem",
     "DockingResult",
+    "DockingServiceError",
     "Prepared",
     "Robot",
     "Scene",

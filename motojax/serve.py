@@ -27,7 +27,8 @@ HTTP API (JSON):
   ``?format=prometheus`` for Prometheus text).
 
 Bad input answers 422 naming the field and the value, an unknown scene 404, a full queue 503
-with ``Retry-After``.
+with ``Retry-After``, as does a request whose Solver replica died with it (Serve starts a new
+one). ``motojax.client.DockingClient`` is the Python client.
 """
 
 import argparse
@@ -38,8 +39,6 @@ import logging
 import os
 import threading
 import time
-import urllib.error
-import urllib.request
 from typing import Any
 
 import numpy as np
@@ -56,6 +55,7 @@ from motojax._serve_http import (
     result_json,
     scene_id,
 )
+from motojax.client import DockingClient
 from motojax.solver import batch_bucket
 
 log = logging.getLogger("motojax.serve")
@@ -361,6 +361,7 @@ def _api_class():
     from fastapi import FastAPI, Request
     from fastapi.responses import JSONResponse, PlainTextResponse
     from ray import serve
+    from ray.exceptions import RayActorError
     from ray.serve.exceptions import BackPressureError
 
     app = FastAPI(title="motojax docking service")
@@ -426,6 +427,9 @@ def _api_class():
                 out = await self.solver.dock.remote({**job, "points": ref, "received": received})
             except BackPressureError:
                 return 503, {"error": "too many queued requests; retry later"}
+            except RayActorError as err:  # the replica died with the job: say so, lose nothing
+                log.warning("solver replica lost during a request: %s", err)
+                return 503, {"error": "the solver replica stopped during this request; retry"}
             if "error" in out:
                 return out["status"], out
             return 200, out
@@ -521,23 +525,4 @@ def run(args: argparse.Namespace) -> int:
 
 def wait_ready(url: str, timeout: float = 3600.0, say=None) -> dict[str, Any]:
     """Poll ``url/healthz`` until it answers 200; its JSON. ``say(line)`` hears the progress."""
-    deadline, last = time.monotonic() + timeout, None
-    while time.monotonic() < deadline:
-        try:
-            with urllib.request.urlopen(f"{url}/healthz", timeout=10) as r:
-                state = json.loads(r.read())
-                if say:
-                    say(f"ready (compiled batch sizes {state['compiled']})")
-                return state
-        except urllib.error.HTTPError as err:
-            state = json.loads(err.read() or b"{}")
-            if state.get("status") == "failed":
-                raise RuntimeError(f"the solver failed to start: {state.get('error')}") from None
-            line = f"compiling batch sizes {state.get('compiled')} of {state.get('buckets')}"
-            if say and line != last:
-                say(line)
-            last = line
-        except (urllib.error.URLError, ConnectionError, TimeoutError):
-            pass
-        time.sleep(1.0)
-    raise TimeoutError(f"{url}/healthz not ready after {timeout:.0f} s")
+    return DockingClient(url, timeout=10).wait_ready(timeout, say)

@@ -2,9 +2,12 @@
 
 One module fixture starts Ray (2 CPUs, no dashboard) and the service with a small solver and
 ``max_batch=2``, so only the programs for 1 and 2 problems compile; the direct solves the
-answers are compared with load those programs from the test cache.
+answers are compared with load those programs from the test cache. A second service (``tight``:
+batches of one, a queue of two, a 1 MiB scene store) takes the overload, a killed replica and
+the scene store's eviction.
 """
 
+import collections
 import contextlib
 import importlib.util
 import io
@@ -16,8 +19,10 @@ import socket
 import subprocess
 import sys
 import threading
+import time
 import urllib.error
 import urllib.request
+from typing import Any
 
 import numpy as np
 import pytest
@@ -81,29 +86,36 @@ def _send(req) -> tuple[int, dict | str]:
 
 # The service runs in a process of its own (its own session, so its Ray processes stop with
 # it): a Ray instance started and shut down inside the test process takes pytest down with it.
+# SIGUSR1 kills its Solver replicas (Serve then starts new ones): a replica that dies mid-batch.
 SERVER = """
-import json, sys, time
+import json, signal, sys, time
 import ray
 from ray import serve
 import motojax as mj
 from motojax import serve as service
-small, voxel = json.loads(sys.argv[1]), float(sys.argv[2])
-max_batch, port = int(sys.argv[3]), int(sys.argv[4])
+small, port, kwargs = json.loads(sys.argv[1]), int(sys.argv[2]), json.loads(sys.argv[3])
 ray.init(num_cpus=2, include_dashboard=False)
+
+def kill_solver(*_):
+    for actor in ray.util.list_named_actors(all_namespaces=True):
+        if actor["name"].startswith("SERVE_REPLICA::") and "#Solver#" in actor["name"]:
+            ray.kill(ray.get_actor(actor["name"], namespace=actor["namespace"]))
+
+signal.signal(signal.SIGUSR1, kill_solver)
 serve.start(http_options={"host": "127.0.0.1", "port": port})
-app = service.build_app("stretch", mj.SolverConfig(**small), voxel, max_batch=max_batch,
-                        batch_wait_ms=300)
+app = service.build_app("stretch", mj.SolverConfig(**small), **kwargs)
 serve.run(app, name="motojax-test", route_prefix="/")
 while True:
     time.sleep(1)
 """
 
 
-@pytest.fixture(scope="module")
-def url(tmp_path_factory):
+@contextlib.contextmanager
+def running_service(cache_dir, **kwargs):
+    """The service (build_app's ``kwargs``) on a free loopback port: (its URL, its process)."""
     port = _free_port()
-    env = dict(os.environ, MOTOJAX_CACHE_DIR=str(tmp_path_factory.mktemp("serve-cache")))
-    args = [json.dumps(SMALL_KWARGS), str(VOXEL), str(MAX_BATCH), str(port)]
+    env = dict(os.environ, MOTOJAX_CACHE_DIR=str(cache_dir))
+    args = [json.dumps(SMALL_KWARGS), str(port), json.dumps({"voxel": VOXEL, **kwargs})]
     proc = subprocess.Popen(
         [sys.executable, "-c", SERVER, *args], env=env, start_new_session=True,
         stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL,
@@ -111,7 +123,7 @@ def url(tmp_path_factory):
     base = f"http://127.0.0.1:{port}"
     try:
         service.wait_ready(base, timeout=900)
-        yield base
+        yield base, proc
     finally:
         for sig, wait in ((signal.SIGINT, 30), (signal.SIGKILL, 10)):
             with contextlib.suppress(ProcessLookupError):
@@ -119,6 +131,18 @@ def url(tmp_path_factory):
             with contextlib.suppress(subprocess.TimeoutExpired):
                 proc.wait(wait)
                 break
+
+
+@pytest.fixture(scope="module")
+def cache_dir(tmp_path_factory):
+    """One program cache for the module's services (the second loads what the first stored)."""
+    return tmp_path_factory.mktemp("serve-cache")
+
+
+@pytest.fixture(scope="module")
+def url(cache_dir):
+    with running_service(cache_dir, max_batch=MAX_BATCH, batch_wait_ms=300) as (base, _):
+        yield base
 
 
 @pytest.fixture(scope="module")
@@ -235,6 +259,149 @@ def test_bad_scenes_name_the_field(url):
 def test_metrics_as_prometheus_text(url):
     status, text = get(f"{url}/metrics?format=prometheus")
     assert status == 200 and "motojax_batches" in text and "motojax_requests_total" in text
+
+
+# ---------------------------------------------------------------------- the Python client
+
+
+def test_client_round_trip_equals_direct_solve(url, scene_ids, stretch):
+    client = mj.DockingClient(url, timeout=600)
+    assert client.healthz()
+    sid = client.upload(SCENES["b"])
+    assert sid == scene_ids["b"] == client.upload(SCENES["b"], binary=False)
+    answer = client.dock(sid, TARGETS["b"], seed=11)
+    assert answer["seed"] == 11 and answer["timing"]["batch_size"] == 1
+    scene = mj.Scene.from_points(SCENES["b"], voxel_size=VOXEL)
+    problem = mj.DockingProblem(TARGETS["b"])
+    direct = mj.solve(stretch, scene, problem, SMALL, seed=11, verbose=False)
+    assert answer["feasible"] == direct.feasible and answer["reason"] == direct.reason
+    base = [answer["base"][k] for k in ("x", "y", "yaw")]
+    np.testing.assert_allclose(base, direct.base, atol=1e-4)
+
+
+def test_client_raises_the_service_errors(url, scene_ids):
+    client = mj.DockingClient(url, timeout=60)
+    with pytest.raises(mj.DockingServiceError) as err:
+        client.dock(scene_ids["a"], [0.8, 0.0, 0.8], arm="left")
+    assert err.value.status == 422 and err.value.message.startswith("arm: expected one of")
+    with pytest.raises(mj.DockingServiceError) as err:
+        client.dock("0" * 32, TARGETS["a"])
+    assert err.value.status == 404 and "scene_id" in err.value.message
+    assert err.value.retry_after is None
+    with pytest.raises(mj.DockingServiceError) as err:
+        client.upload(np.zeros((4, 3)), voxel_size=0.05)
+    assert err.value.status == 422 and "voxel_size" in err.value.message
+
+
+def test_client_of_no_service():
+    client = mj.DockingClient(f"http://127.0.0.1:{_free_port()}", timeout=5)
+    assert not client.healthz()
+    with pytest.raises(ConnectionError):
+        client.dock("0" * 32, TARGETS["a"])
+    with pytest.raises(TimeoutError):
+        client.wait_ready(timeout=1.5)
+
+
+# ---------------------------------------------------------------------- overload and failures
+
+TIGHT_QUEUE = 2  # with batches of one: 2 requests at the replica (2 x max_batch) + 2 queued
+
+
+@pytest.fixture(scope="module")
+def tight(cache_dir):
+    """A second service: batches of one, ``TIGHT_QUEUE`` queued requests, a 1 MiB scene store.
+    (its URL, its process, the id of scene "a")."""
+    kwargs = {"max_batch": 1, "batch_wait_ms": 10, "max_queue": TIGHT_QUEUE, "scene_cache_mb": 1}
+    with running_service(cache_dir, **kwargs) as (base, proc):
+        yield base, proc, mj.DockingClient(base).upload(SCENES["a"])
+
+
+def _attempt(client: mj.DockingClient, sid: str) -> tuple[int, Any]:
+    """One /dock of scene ``sid``: (200, answer) or (status, the DockingServiceError)."""
+    try:
+        return 200, client.dock(sid, TARGETS["a"])
+    except mj.DockingServiceError as err:
+        return err.status, err
+
+
+def test_overload_answers_503_with_retry_after(tight):
+    base, _, sid = tight
+    client = mj.DockingClient(base, timeout=300)
+    n = 6 * (TIGHT_QUEUE + 2)
+    outcomes: list = [None] * n
+    start = threading.Barrier(n)
+
+    def ask(i: int) -> None:
+        start.wait()
+        outcomes[i] = _attempt(client, sid)
+
+    threads = [threading.Thread(target=ask, args=(i,), daemon=True) for i in range(n)]
+    for t in threads:
+        t.start()
+    for t in threads:
+        t.join(timeout=330)
+    assert not any(t.is_alive() for t in threads), "a request hung"
+    statuses = [status for status, _ in outcomes]
+    assert set(statuses) <= {200, 503} and 200 in statuses, statuses
+    busy = [err for status, err in outcomes if status == 503]
+    assert len(busy) >= n - 2 * (TIGHT_QUEUE + 2), statuses
+    assert all(e.retry_after == service.RETRY_AFTER_S and "queued" in e.message for e in busy)
+
+
+def test_killed_replica_loses_no_request(tight):
+    """Three clients keep the replica busy; it is killed; every request gets an answer or an
+    error (none hangs), the ones it held fail with 503, and a new replica serves."""
+    base, proc, sid = tight
+    client = mj.DockingClient(base, timeout=300)
+    first = client.health()["replica"]
+    outcomes: list = []
+    stop = threading.Event()
+
+    def load() -> None:
+        while not stop.is_set():
+            outcomes.append(_attempt(client, sid))
+            if outcomes[-1][0] == 503:  # as a client should: wait before retrying
+                time.sleep(0.1)
+
+    def replicas() -> set[str]:
+        return {a["timing"]["batch_id"].split("-")[0] for s, a in list(outcomes) if s == 200}
+
+    threads = [threading.Thread(target=load, daemon=True) for _ in range(3)]
+    for t in threads:
+        t.start()
+    _wait_for(lambda: replicas() == {first}, 300, "a first answer")
+    os.kill(proc.pid, signal.SIGUSR1)
+    _wait_for(lambda: len(replicas()) > 1, 600, "an answer of a new replica")
+    stop.set()
+    for t in threads:
+        t.join(timeout=330)
+    assert not any(t.is_alive() for t in threads), "a request hung"
+    statuses = collections.Counter(status for status, _ in outcomes)
+    assert set(statuses) <= {200, 500, 503}, statuses
+    lost = [e for s, e in outcomes if s == 503 and "replica stopped" in e.message]
+    assert lost and all(e.retry_after == service.RETRY_AFTER_S for e in lost), statuses
+    assert client.wait_ready(60)["replica"] != first
+
+
+def _wait_for(condition, timeout: float, what: str) -> None:
+    deadline = time.monotonic() + timeout
+    while not condition():
+        assert time.monotonic() < deadline, f"no {what} after {timeout} s"
+        time.sleep(0.05)
+
+
+def test_scene_store_evicts_under_its_bound(tight):
+    """Three clouds of 480 kB in a 1 MiB store: the first uploaded is evicted (404), the
+    last is served."""
+    base, _, _ = tight
+    client = mj.DockingClient(base, timeout=300)
+    rng = np.random.default_rng(0)
+    walls = [rng.uniform([2.5, -1.0, 0.0], [3.0, 1.0, 2.0], (40_000, 3)) for _ in range(3)]
+    ids = [client.upload(w) for w in walls]
+    with pytest.raises(mj.DockingServiceError) as err:
+        client.dock(ids[0], TARGETS["a"])
+    assert err.value.status == 404 and "evicted" in err.value.message
+    assert client.dock(ids[2], TARGETS["a"], seed=1)["seed"] == 1
 
 
 # ---------------------------------------------------------------------- pure helpers
