@@ -269,6 +269,7 @@ def _arguments(args) -> list:
 # ---------------------------------------------------------------------- compiled programs
 
 _LOADED: weakref.WeakKeyDictionary = weakref.WeakKeyDictionary()  # robot -> {key: Compiled}
+_LOADS: weakref.WeakKeyDictionary = weakref.WeakKeyDictionary()  # robot -> programs read
 
 
 def program_key(name: str, robot, static, args) -> str | None:
@@ -310,12 +311,18 @@ def load_program(name: str, robot, static, args) -> tuple[Any, str] | None:
         return None
     log.info("loaded %s from %s in %.2f s", name, path, time.perf_counter() - t0)
     memo[key] = compiled
+    _LOADS[robot] = _LOADS.get(robot, 0) + 1
     return compiled, "loaded"
 
 
 def loaded_count(robot) -> int:
     """How many programs for ``robot`` this process read from the disk cache."""
-    return len(_LOADED.get(robot, {}))
+    return _LOADS.get(robot, 0)
+
+
+def forget_programs() -> None:
+    """Drop the programs read in this process (they are read again when next needed)."""
+    _LOADED.clear()
 
 
 # Whether compile_program stores what it compiles (the test process turns it off: see conftest).

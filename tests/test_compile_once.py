@@ -173,3 +173,54 @@ def test_a_new_scene_does_not_compile_again(stretch):
         before = count if before is None else before
         assert count == before, (fam, scene.grid_shape)
     assert len(extents) >= 3  # the scenes' own grids really differ
+
+
+RELEASE = r"""
+import os, sys, warnings
+import jax, jax.numpy as jnp
+import motojax as mj
+from motojax.solver import batching
+
+def maps():
+    with open("/proc/self/maps") as f:
+        return sum(1 for _ in f)
+
+robot = mj.load_robot("stretch")
+batching._COMPILED[robot] = {"a program": object()}
+before = maps()
+fns = [jax.jit(lambda x, k=k: jnp.sin(x * k) @ x + jnp.cumsum(x, 0)) for k in range(8)]
+for f in fns:
+    f(jnp.ones((32, 32))).block_until_ready()
+held = maps()
+limit = sys.argv[1]
+with open(limit, "w") as f:
+    f.write(str(10**9))
+assert not batching.release_if_crowded(limit)  # far from the limit: nothing let go
+assert batching._COMPILED[robot]
+with open(limit, "w") as f:
+    f.write(str(held))  # this process is at the limit
+del fns, f
+with warnings.catch_warnings(record=True) as seen:
+    warnings.simplefilter("always")
+    assert batching.release_if_crowded(limit)
+assert "vm.max_map_count" in str(seen[0].message)
+assert robot not in batching._COMPILED
+print(before, held, maps())
+"""
+
+
+@pytest.mark.skipif(not os.path.exists("/proc/self/maps"), reason="Linux /proc only")
+def test_programs_are_let_go_near_the_memory_map_limit(tmp_path):
+    """XLA:CPU programs hold memory maps; near vm.max_map_count they are released (a long
+    process would otherwise segfault in its next compile), and the maps go back."""
+    out = subprocess.run(
+        [sys.executable, "-c", RELEASE, str(tmp_path / "limit")],
+        capture_output=True,
+        text=True,
+        timeout=300,
+        env=os.environ | {"MOTOJAX_CACHE_DIR": "off"},
+    )
+    assert out.returncode == 0, out.stderr[-2000:]
+    before, held, after = map(int, out.stdout.split())
+    assert held > before + 100  # the compiled functions did hold maps
+    assert after < held - 100  # and releasing them gave most back

@@ -15,6 +15,7 @@ import subprocess
 import sys
 import textwrap
 import threading
+from typing import NamedTuple
 
 import jax
 import numpy as np
@@ -22,7 +23,9 @@ import pytest
 
 import motojax as mj
 from motojax import _cache, scenes, solver
+from motojax.kernels.field import Field
 from motojax.solver import batching
+from motojax.solver.inputs import Answer
 
 BOUNDS = np.array([[-2.6, -2.6, 0.0], [2.6, 2.6, 2.0]])  # test_solver's grid: one program
 VOXEL = 0.02
@@ -267,6 +270,7 @@ def test_impossible_problem_is_infeasible_with_a_reason_and_finite_numbers(
     NEW_PROGRAMS[case] = solver.compile_count(stretch) - count
     assert res.feasible is False and res.reason and expect in res.reason, res.reason
     assert any(k in res.reason for k in ("reach error", "clearance", "radius"))
+    assert res.stats["attempts"] == config.retries + 1 == 2  # solved again with another seed
     numbers = [res.reach_error, res.clearance, res.radius, res.cost, *res.terms.values()]
     assert all(np.isfinite(v) for v in numbers), res
     for a in (res.q, res.trajectory, res.keypoint):
@@ -276,6 +280,63 @@ def test_impossible_problem_is_infeasible_with_a_reason_and_finite_numbers(
     assert res.reach_error == pytest.approx(np.linalg.norm(kp - target), abs=1e-4)
     if case == "inside_solid_block":  # reaching the centre means going through the block
         assert res.reach_error > config.reach_tol or res.clearance < config.min_clearance
+
+
+def _answers(n, feasible, cost, evaluations):
+    """Host answers of n problems with the given verdicts, costs and evaluation counts."""
+    zeros = [np.zeros(n)] * (len(Answer._fields) - 1)
+    return Answer(*zeros, chains=None)._replace(
+        q=np.tile(np.asarray(cost, float)[:, None], (1, 3)),
+        feasible=np.asarray(feasible),
+        cost=np.asarray(cost, float),
+        evaluations=np.asarray(evaluations),
+    )
+
+
+class _Rows(NamedTuple):  # a stand-in batch of problems: each row knows which problem it is
+    row: np.ndarray
+
+
+def test_a_retry_replaces_only_infeasible_answers_by_their_best_feasible_copy():
+    """``batching.retry`` on a stand-in program whose verdict and cost follow the seed: every
+    row of the retry run is a copy of an infeasible problem with its own seed, the feasible
+    copy of lowest cost replaces the infeasible answer, feasible answers stay as they were."""
+    seen = []
+
+    def program(seeds, fld, batch):
+        seeds = np.asarray(seeds)
+        seen.append((seeds.copy(), np.asarray(batch.row).copy()))
+        cost = (seeds % 1000) / 1000.0
+        return _answers(len(seeds), seeds % 3 == 0, cost, np.full(len(seeds), 10))
+
+    size, bad = 8, np.array([1, 2])
+    out = _answers(4, [True, False, False, True], [0.5, 9.0, 9.0, 0.5], [100] * 4)
+    shared = Field(np.zeros((2, 2, 2), np.float32), np.zeros(3, np.float32), 0.1, 1.0)
+    given = np.array([11, 12, 13, 14], np.uint32)
+
+    def retry():
+        devices = jax.devices()[:1]
+        return batching.retry(
+            program, out, bad, given, 0, None, shared, _Rows(np.arange(size)), devices, size
+        )
+
+    new = retry()
+    seeds, picked = seen[0]
+    np.testing.assert_array_equal(picked, [1, 2] * 4)  # the rows copy the infeasible problems
+    assert len(set(seeds.tolist())) == size  # each copy its own seed
+    for i in (0, 3):  # feasible answers untouched
+        assert new.feasible[i] and new.cost[i] == 0.5 and new.evaluations[i] == 100
+    for i in (1, 2):
+        costs = [
+            (s % 1000) / 1000.0 for s, r in zip(seeds, picked, strict=True) if r == i and s % 3 == 0
+        ]
+        assert new.feasible[i] == bool(costs)
+        if costs:  # every field of the answer comes from that copy
+            assert new.cost[i] == min(costs) and new.q[i, 0] == min(costs)
+        assert new.evaluations[i] == 100 + 10 * 4  # the copies' evaluations are counted
+    assert any(new.feasible[1:3]) and not all(out.feasible[1:3])
+    np.testing.assert_array_equal(retry().cost, new.cost)  # same seeds, same answer
+    np.testing.assert_array_equal(seen[1][0], seeds)
 
 
 def test_impossible_problems_share_one_compiled_program(stretch):

@@ -4,7 +4,9 @@ passes, sharding over devices, the compile cache and the device-memory check."""
 from __future__ import annotations
 
 import dataclasses
+import gc
 import time
+import warnings
 import weakref
 from functools import partial
 
@@ -71,6 +73,7 @@ def batch_bucket(n: int) -> int:
 
 
 _COMPILED: weakref.WeakKeyDictionary = weakref.WeakKeyDictionary()
+_COUNTS: weakref.WeakKeyDictionary = weakref.WeakKeyDictionary()  # robot -> programs compiled
 
 
 def compiled(robot: Robot, static: Static, *args, verbose: bool = True):
@@ -88,15 +91,50 @@ def compiled(robot: Robot, static: Static, *args, verbose: bool = True):
     if loaded is not None:
         fn, how = loaded
         return fn, (0.0 if how == "memory" else time.perf_counter() - t0), how
+    release_if_crowded()
+    per_robot = _COMPILED.setdefault(robot, {})
     what = f"compiling the docking program for {robot.name} (once per shape; tens of seconds)"
     with progress(what, verbose):
         per_robot[key] = _cache.compile_program("dock_many", dock_many, robot, static, args)
+    _COUNTS[robot] = _COUNTS.get(robot, 0) + 1
     return per_robot[key], time.perf_counter() - t0, "compiled"
 
 
 def compile_count(robot: Robot) -> int:
     """How many docking programs have been compiled for ``robot`` in this process."""
-    return len(_COMPILED.get(robot, {}))
+    return _COUNTS.get(robot, 0)
+
+
+# XLA:CPU maps one to two thousand memory regions per compiled docking program, and Linux ends
+# a process that holds vm.max_map_count of them (65,530 by default) with a segfault in the next
+# compile. Past this share of the limit, the compiled programs are let go before a new compile.
+CROWDED = 0.6
+
+
+def release_if_crowded(limit_path: str = "/proc/sys/vm/max_map_count") -> bool:
+    """Forget every compiled program (motojax's and JAX's caches: they compile again when next
+    needed) when this process holds more than ``CROWDED`` of the kernel's memory-map limit.
+    Returns whether it did. Only where /proc tells (Linux)."""
+    try:
+        with open(limit_path) as f:
+            limit = int(f.read())
+        with open("/proc/self/maps", "rb") as f:
+            held = sum(1 for _ in f)
+    except (OSError, ValueError):
+        return False
+    if held < CROWDED * limit:
+        return False
+    warnings.warn(
+        f"this process holds {held} of the kernel's {limit} memory maps (vm.max_map_count), "
+        f"mostly compiled programs: releasing them; they compile again when next used",
+        RuntimeWarning,
+        stacklevel=3,
+    )
+    _COMPILED.clear()
+    _cache.forget_programs()
+    jax.clear_caches()
+    gc.collect()
+    return True
 
 
 def check_seed(seed, name: str = "seed") -> int:
@@ -125,7 +163,8 @@ def run(
     verbose: bool = True,
 ):
     """Solve a list of problems in one compiled call; returns host arrays and the stats
-    (seconds, compile_seconds, program: "compiled" / "loaded" / "memory", batch, per_pass).
+    (seconds, compile_seconds, program: "compiled" / "loaded" / "memory", batch, per_pass,
+    attempts: (n,) runs of each problem, retries of infeasible answers included).
 
     Problem i draws its randomness from ``seed + i`` (``seed`` an int) or ``seed[i]`` (a
     sequence of ints). ``fld``: a shared field, or a list of
@@ -152,6 +191,8 @@ def run(
     batch, fld = as_default_float(batch), as_default_float(fld)
     if len(devices) > 1:
         seeds, fld, batch = shard(devices, seeds, fld, batch)
+    else:  # host or device arrays alike (a field window may be either): one program key
+        seeds, fld, batch = jax.device_put((seeds, fld, batch), devices[0])
     fn, compile_seconds, program = compiled(robot, static, seeds, fld, batch, verbose=verbose)
     check_memory(fn, size)
     t0 = time.perf_counter()
@@ -159,6 +200,15 @@ def run(
     try:
         with progress(what, verbose and n > 1):
             out = jax.device_get(fn(seeds, fld, batch))
+        out = jax.tree.map(lambda a: a[:n], out)
+        attempts = np.ones(n, np.int64)
+        for r in range(config.retries):
+            bad = np.flatnonzero(~np.asarray(out.feasible))
+            if not bad.size:
+                break
+            with progress(f"solving {bad.size} infeasible problem(s) again", verbose and n > 1):
+                out = retry(fn, out, bad, given, r, seeds, fld, batch, devices, size)
+            attempts[bad] += -(-(size - np.arange(bad.size)) // bad.size)
     except jax.errors.JaxRuntimeError as err:
         if "RESOURCE_EXHAUSTED" not in str(err):
             raise
@@ -166,9 +216,49 @@ def run(
             f"solve_batch of {size} problems ran out of device memory; solve fewer problems per "
             f"call or use a coarser voxel_size / a cropped scene"
         ) from None
-    out = jax.tree.map(lambda a: a[:n], out)
     timing = {"seconds": time.perf_counter() - t0, "compile_seconds": compile_seconds}
-    return out, timing | {"program": program, "batch": n, "per_pass": per_pass}
+    return out, timing | {
+        "program": program,
+        "batch": n,
+        "per_pass": per_pass,
+        "attempts": attempts,
+    }
+
+
+def retry(fn, out: Answer, bad, given, round_: int, seeds, fld, batch, devices, size) -> Answer:
+    """One more run of the same program (same shapes: no compile) whose rows are copies of
+    the infeasible problems ``bad``, each copy with its own seed; each problem takes its best
+    feasible copy (lowest cost), if any. ``out``: host answers of the n problems."""
+    pick = bad[np.arange(size) % bad.size]
+    copy = np.arange(size) // bad.size
+    mixed = given[pick].astype(np.uint64) + 0x9E3779B1 * (1 + round_ * size + copy)
+    seeds = (mixed % 2**31).astype(np.uint32)
+    rows = jnp.asarray(pick)
+    batch = jax.tree.map(lambda a: a[rows], batch)
+    if fld.values.ndim == 4:  # many worlds: each copy reads its own problem's field
+        fld = jax.tree.map(lambda a: a[rows], fld)
+    if len(devices) > 1:
+        seeds, fld, batch = shard(devices, seeds, fld, batch)
+    else:
+        seeds, fld, batch = jax.device_put((seeds, fld, batch), devices[0])
+    again = jax.device_get(fn(seeds, fld, batch))
+    total = np.zeros(len(out.feasible), np.int64)
+    np.add.at(total, pick, again.evaluations)
+    best = {}
+    for row, i in enumerate(pick):
+        if again.feasible[row] and (i not in best or again.cost[row] < again.cost[best[i]]):
+            best[i] = row
+    rows = np.array(list(best), dtype=np.int64)
+    src = np.array([best[i] for i in rows], dtype=np.int64)
+
+    def take(mine, theirs):
+        mine = np.array(mine)
+        if rows.size:
+            mine[rows] = theirs[src]
+        return mine
+
+    spent = out.evaluations + total  # the problem's own run and all its copies
+    return jax.tree.map(take, out, again)._replace(evaluations=spent)
 
 
 # An accelerator's pass holds enough problems for 2**20 proposals per annealing step, which fills
@@ -203,9 +293,12 @@ def as_default_float(tree):
     """Floating leaves in JAX's default float (float64 under ``jax_enable_x64``), so that a
     float64 session solves in float64 throughout instead of mixing precisions."""
     dtype = jnp.zeros(()).dtype
-    return jax.tree.map(
-        lambda a: a.astype(dtype) if jnp.issubdtype(a.dtype, jnp.floating) else a, tree
-    )
+
+    def cast(a):  # no copy where the dtype is already right (a field window is tens of MB)
+        floating = jnp.issubdtype(a.dtype, jnp.floating)
+        return a.astype(dtype) if floating and a.dtype != dtype else a
+
+    return jax.tree.map(cast, tree)
 
 
 def check_memory(fn, size: int, stats: dict | None = None) -> None:

@@ -9,6 +9,7 @@ from functools import partial
 from typing import Any
 
 import jax
+import jax.numpy as jnp
 import numpy as np
 
 from motojax.kernels import costs
@@ -242,7 +243,11 @@ def window_bounds(fld: field_lib.Field) -> np.ndarray:
 
 
 def _cut(scene: Scene, box: np.ndarray, shape: tuple[int, int, int]) -> field_lib.Field:
-    """The scene's field on a window of ``shape`` voxels centred on ``box`` (2, 2)."""
+    """The scene's field on a window of ``shape`` voxels centred on ``box`` (2, 2).
+
+    A window inside the scene's grid is sliced on the device from the scene's field, which
+    goes to the device once per scene: the window (tens of MB at 2 cm) is not copied on the
+    host for every solve. A window reaching past the grid is padded with the far value."""
     fld = scene.field
     voxel = _voxel(scene)
     origin = np.asarray(fld.origin, np.float64)
@@ -250,13 +255,35 @@ def _cut(scene: Scene, box: np.ndarray, shape: tuple[int, int, int]) -> field_li
     centre = 0.5 * (box[0] + box[1])
     low = np.array([*(centre - 0.5 * voxel * (shape[:2] - 1)), 0.0])
     start = np.floor((low - origin) / voxel).astype(np.int64)
+    grid = np.shape(fld.values)
+    corner = (origin + start * voxel).astype(np.float32)
+    if np.all(start >= 0) and np.all(start + shape <= grid):
+        values = _slice(
+            _on_device(scene), jnp.asarray(start, jnp.int32), tuple(int(n) for n in shape)
+        )
+        return fld._replace(values=values, origin=corner)
     src = np.asarray(fld.values)
     values = np.full(tuple(shape), np.float32(np.asarray(fld.far)), np.float32)
-    a, b = np.maximum(start, 0), np.minimum(start + shape, src.shape)
+    a, b = np.maximum(start, 0), np.minimum(start + shape, grid)
     if np.all(b > a):
         dst = tuple(slice(i - s, j - s) for i, j, s in zip(a, b, start, strict=True))
         values[dst] = src[tuple(slice(i, j) for i, j in zip(a, b, strict=True))]
-    return fld._replace(values=values, origin=(origin + start * voxel).astype(np.float32))
+    return fld._replace(values=values, origin=corner)
+
+
+_DEVICE: weakref.WeakKeyDictionary = weakref.WeakKeyDictionary()  # scene -> field values
+
+
+def _on_device(scene: Scene) -> jax.Array:
+    """The scene's field values on the default device, put there once per scene."""
+    if scene not in _DEVICE:
+        _DEVICE[scene] = jnp.asarray(scene.field.values, jnp.float32)
+    return _DEVICE[scene]
+
+
+@partial(jax.jit, static_argnums=2)
+def _slice(values: jax.Array, start: jax.Array, shape: tuple[int, int, int]) -> jax.Array:
+    return jax.lax.dynamic_slice(values, start, shape)
 
 
 def fields(robot, scene, targets, config):

@@ -20,6 +20,8 @@ def result(
     ``window``: the (2, 2) xy corners of the field the program read; waypoints whose robot
     reaches beyond it were not checked against the scene, and the note says so."""
     pick = jax.tree.map(lambda a: np.asarray(a[i]), out)
+    if "attempts" in stats:  # per problem: how many seeds it took (``config.retries``)
+        stats = stats | {"attempts": int(stats["attempts"][i])}
     res = judge(robot, config, pick, arm, target, stats)
     clear_wp = pick.waypoint_clearance[1:]
     note = ""

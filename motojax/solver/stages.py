@@ -165,7 +165,9 @@ def judge(robot: Robot, static: Static, fld, p: Inputs, answer: Answer, fixed, r
     poses = jnp.concatenate([fixed[None], _wrap_yaw(res.chains_x[idx])])
     judged = jax.vmap(lambda qi: verify(robot, static, fld, p, qi))(poses)
     repaired = jax.tree.map(lambda a: a[0], judged)
-    answer = jax.tree.map(partial(jnp.where, repaired.feasible & ~answer.feasible), repaired, answer)
+    answer = jax.tree.map(
+        partial(jnp.where, repaired.feasible & ~answer.feasible), repaired, answer
+    )
     chains = jax.tree.map(lambda a: a[1:], judged) if static.alternatives else None
     return answer, chains
 
