@@ -404,6 +404,21 @@ def test_scene_store_evicts_under_its_bound(tight):
     assert client.dock(ids[2], TARGETS["a"], seed=1)["seed"] == 1
 
 
+@pytest.mark.slow  # starts its own service and runs 84 requests and two loops (minutes)
+def test_serve_load_quick_writes_results(tmp_path):
+    from benchmarks import serve_load
+
+    record = serve_load.main(["--quick", "--out", str(tmp_path)])
+    assert (tmp_path / f"serve_load-{record['backend']}.md").exists()
+    summary = record["summary"]
+    assert summary["errors"] == 0 and summary["loop_requests_per_s"] > 0
+    for n in serve_load.CLIENTS:
+        assert summary[f"ratio_{n}_clients_vs_loop"] > 0
+        assert 1 <= summary[f"mean_batch_size_{n}_clients"] <= serve_load.QUICK["max_batch"]
+    served = {r["clients"]: r["requests"] for r in record["rows"] if r["mode"] == "service"}
+    assert served == serve_load.QUICK["requests"]
+
+
 # ---------------------------------------------------------------------- pure helpers
 
 
