@@ -7,6 +7,7 @@ config and are started before that compile, so they overlap with it.
 """
 
 import concurrent.futures
+import dataclasses
 import json
 import logging
 import os
@@ -317,7 +318,7 @@ def test_a_retry_replaces_only_infeasible_answers_by_their_best_feasible_copy():
     def retry():
         devices = jax.devices()[:1]
         return batching.retry(
-            program, out, bad, given, 0, None, shared, _Rows(np.arange(size)), devices, size
+            program, out, bad, given, 0, shared, _Rows(np.arange(size)), devices, size
         )
 
     new = retry()
@@ -337,6 +338,29 @@ def test_a_retry_replaces_only_infeasible_answers_by_their_best_feasible_copy():
     assert any(new.feasible[1:3]) and not all(out.feasible[1:3])
     np.testing.assert_array_equal(retry().cost, new.cost)  # same seeds, same answer
     np.testing.assert_array_equal(seen[1][0], seeds)
+
+
+def test_a_batch_solves_its_infeasible_problem_again_alone(stretch, default_program, table):
+    """On a CPU (one problem a pass) a batch's infeasible answer is solved again on the
+    single-problem program with another seed; its feasible answers are not touched."""
+    if jax.default_backend() != "cpu":
+        pytest.skip("the single-problem retry is the CPU's (one problem a pass)")
+    ps, scene = table
+    targets = [ps.targets[0], np.array([-0.5, 0.5, 2.6])]  # the second is out of reach
+    config = mj.SolverConfig()
+    once = mj.solve_batch(stretch, scene, targets, config=dataclasses.replace(config, retries=0))
+    again = mj.solve_batch(stretch, scene, targets, config=config)  # + the single program
+    count = solver.compile_count(stretch)
+    twice = mj.solve_batch(stretch, scene, targets, config=config)
+    assert solver.compile_count(stretch) == count  # retries compile nothing more
+    for a, b in zip(again, twice, strict=True):  # same seeds, same answers
+        np.testing.assert_array_equal(a.q, b.q)
+    assert [r.feasible for r in again] == [True, False]
+    assert [r.stats["attempts"] for r in again] == [1, 2]
+    assert [r.stats["attempts"] for r in once] == [1, 1]
+    np.testing.assert_array_equal(again[0].q, once[0].q)
+    assert again[1].stats["evaluations"] > once[1].stats["evaluations"]  # both runs counted
+    assert "reach error" in again[1].reason
 
 
 def test_impossible_problems_share_one_compiled_program(stretch):

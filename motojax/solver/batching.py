@@ -202,13 +202,23 @@ def run(
             out = jax.device_get(fn(seeds, fld, batch))
         out = jax.tree.map(lambda a: a[:n], out)
         attempts = np.ones(n, np.int64)
+        # One problem per pass (a CPU): each infeasible problem is solved again alone, on the
+        # single-problem program (``mj.solve``'s), instead of a whole padded batch of copies.
+        alone = per_pass == 1 and size > 1 and len(devices) == 1
+        batched = fld.values.ndim == 4
+        if alone and config.retries:
+            one = (seeds[:1], jax.tree.map(lambda a: a[:1], fld) if batched else fld)
+            single = dataclasses.replace(static, per_pass=0)
+            first = jax.tree.map(lambda a: a[:1], batch)
+            fn = compiled(robot, single, *one, first, verbose=verbose)[0]
         for r in range(config.retries):
             bad = np.flatnonzero(~np.asarray(out.feasible))
             if not bad.size:
                 break
             with progress(f"solving {bad.size} infeasible problem(s) again", verbose and n > 1):
-                out = retry(fn, out, bad, given, r, seeds, fld, batch, devices, size)
-            attempts[bad] += -(-(size - np.arange(bad.size)) // bad.size)
+                for group in np.split(bad, bad.size) if alone else [bad]:
+                    out = retry(fn, out, group, given, r, fld, batch, devices, 1 if alone else size)
+            attempts[bad] += 1 if alone else -(-(size - np.arange(bad.size)) // bad.size)
     except jax.errors.JaxRuntimeError as err:
         if "RESOURCE_EXHAUSTED" not in str(err):
             raise
@@ -225,10 +235,10 @@ def run(
     }
 
 
-def retry(fn, out: Answer, bad, given, round_: int, seeds, fld, batch, devices, size) -> Answer:
-    """One more run of the same program (same shapes: no compile) whose rows are copies of
-    the infeasible problems ``bad``, each copy with its own seed; each problem takes its best
-    feasible copy (lowest cost), if any. ``out``: host answers of the n problems."""
+def retry(fn, out: Answer, bad, given, round_: int, fld, batch, devices, size) -> Answer:
+    """One more run of the program ``fn`` on ``size`` rows, copies of the infeasible problems
+    ``bad``, each copy with its own seed; each problem takes its best feasible copy (lowest
+    cost), if any. ``out``: host answers of the n problems; ``fld``, ``batch``: their inputs."""
     pick = bad[np.arange(size) % bad.size]
     copy = np.arange(size) // bad.size
     mixed = given[pick].astype(np.uint64) + 0x9E3779B1 * (1 + round_ * size + copy)
