@@ -316,14 +316,14 @@ def test_a_retry_replaces_only_infeasible_answers_by_their_best_feasible_copy():
     given = np.array([11, 12, 13, 14], np.uint32)
 
     def retry():
-        devices = jax.devices()[:1]
-        return batching.retry(
-            program, out, bad, given, 0, shared, _Rows(np.arange(size)), devices, size
-        )
+        def inputs(idx, seeds):  # the stand-in program's inputs: seeds and which problem
+            return seeds, shared, _Rows(np.asarray(idx))
+
+        return batching.retry(program, out, bad, given, 0, inputs, size)
 
     new = retry()
     seeds, picked = seen[0]
-    np.testing.assert_array_equal(picked, [1, 2] * 4)  # the rows copy the infeasible problems
+    np.testing.assert_array_equal(picked, [1, 2] * 4)  # rows copy the infeasible problems
     assert len(set(seeds.tolist())) == size  # each copy its own seed
     for i in (0, 3):  # feasible answers untouched
         assert new.feasible[i] and new.cost[i] == 0.5 and new.evaluations[i] == 100

@@ -162,63 +162,75 @@ def run(
     extra_terms,
     verbose: bool = True,
 ):
-    """Solve a list of problems in one compiled call; returns host arrays and the stats
+    """Solve a list of problems with one compiled program; returns host arrays and the stats
     (seconds, compile_seconds, program: "compiled" / "loaded" / "memory", batch, per_pass,
     attempts: (n,) runs of each problem, retries of infeasible answers included).
 
     Problem i draws its randomness from ``seed + i`` (``seed`` an int) or ``seed[i]`` (a
-    sequence of ints). ``fld``: a shared field, or a list of
-    fields of one shape, one per problem (many worlds). ``verbose``: progress lines on stderr
-    while a program compiles and while a batch of several problems runs.
+    sequence of ints). ``fld``: a shared field, or a list of fields of one shape, one per
+    problem (many worlds). ``verbose``: progress lines on stderr while a program compiles and
+    while a batch of several problems runs.
+
+    With one problem a pass on one device (a CPU), the problems run one after another on the
+    single-problem program (``mj.solve``'s): no padded rows are solved, and every batch size
+    shares that one program. Otherwise they run in one call of a program for the batch padded
+    to ``batch_bucket`` (padded rows are discarded).
     """
     given = problem_seeds(seed, len(problems))
     static = static_settings(robot, config, extra_terms)
-    voxel = float(np.asarray((fld[0] if isinstance(fld, list) else fld).voxel_size))
+    fields = fld if isinstance(fld, list) else None
+    voxel = float(np.asarray((fields[0] if fields else fld).voxel_size))
     n = len(problems)
     devices = jax.local_devices()
     size = -(-batch_bucket(n) // len(devices)) * len(devices)  # a multiple of the devices
     per_pass = passes(config, size, len(devices), devices[0].platform)
+    one_by_one = per_pass == 1 and len(devices) == 1
+    rows = 1 if one_by_one else size
     static = dataclasses.replace(
         static,
         voxel=voxel,
         coarsen=coarsen_factor(voxel),
-        per_pass=0 if per_pass == size else per_pass,
+        per_pass=0 if per_pass == rows else per_pass,
     )
-    seeds = np.concatenate([given, np.repeat(given[-1:], size - n)])
-    batch = stack(problems + problems[-1:] * (size - n))  # padded rows are discarded
-    if isinstance(fld, list):
-        fld = jax.tree.map(lambda *a: jnp.stack(a), *(fld + fld[-1:] * (size - n)))
-    batch, fld = as_default_float(batch), as_default_float(fld)
-    if len(devices) > 1:
-        seeds, fld, batch = shard(devices, seeds, fld, batch)
-    else:  # host or device arrays alike (a field window may be either): one program key
-        seeds, fld, batch = jax.device_put((seeds, fld, batch), devices[0])
-    fn, compile_seconds, program = compiled(robot, static, seeds, fld, batch, verbose=verbose)
-    check_memory(fn, size)
+
+    def inputs(idx, seeds):
+        """The program's inputs for problems ``idx`` (rows of the batch) with ``seeds``."""
+        batch = as_default_float(stack([problems[i] for i in idx]))
+        if fields is None:
+            f = fld
+        elif one_by_one:  # a problem's own field, unstacked: mj.solve's program
+            f = fields[idx[0]]
+        else:
+            f = jax.tree.map(lambda *a: jnp.stack(a), *[fields[i] for i in idx])
+        f = as_default_float(f)
+        seeds = np.asarray(seeds, np.uint32)
+        if len(devices) > 1:
+            return shard(devices, seeds, f, batch)
+        # host or device arrays alike (a field window may be either): one program key
+        return jax.device_put((seeds, f, batch), devices[0])
+
+    order = [[i] for i in range(n)] if one_by_one else [list(range(n)) + [n - 1] * (size - n)]
+    first = inputs(order[0], given[order[0]])
+    fn, compile_seconds, program = compiled(robot, static, *first, verbose=verbose)
+    check_memory(fn, rows)
     t0 = time.perf_counter()
-    what = f"solving {n} problems in {size // per_pass} pass(es) of {per_pass}"
+    what = f"solving {n} problems" + ("" if one_by_one else f" in passes of {per_pass}")
     try:
         with progress(what, verbose and n > 1):
-            out = jax.device_get(fn(seeds, fld, batch))
-        out = jax.tree.map(lambda a: a[:n], out)
+            outs = [
+                fn(*(first if k == 0 else inputs(idx, given[idx]))) for k, idx in enumerate(order)
+            ]
+            outs = jax.device_get(outs)
+        out = jax.tree.map(lambda *a: np.concatenate(a)[:n], *outs)
         attempts = np.ones(n, np.int64)
-        # One problem per pass (a CPU): each infeasible problem is solved again alone, on the
-        # single-problem program (``mj.solve``'s), instead of a whole padded batch of copies.
-        alone = per_pass == 1 and size > 1 and len(devices) == 1
-        batched = fld.values.ndim == 4
-        if alone and config.retries:
-            one = (seeds[:1], jax.tree.map(lambda a: a[:1], fld) if batched else fld)
-            single = dataclasses.replace(static, per_pass=0)
-            first = jax.tree.map(lambda a: a[:1], batch)
-            fn = compiled(robot, single, *one, first, verbose=verbose)[0]
         for r in range(config.retries):
             bad = np.flatnonzero(~np.asarray(out.feasible))
             if not bad.size:
                 break
             with progress(f"solving {bad.size} infeasible problem(s) again", verbose and n > 1):
-                for group in np.split(bad, bad.size) if alone else [bad]:
-                    out = retry(fn, out, group, given, r, fld, batch, devices, 1 if alone else size)
-            attempts[bad] += 1 if alone else -(-(size - np.arange(bad.size)) // bad.size)
+                for group in np.split(bad, bad.size) if one_by_one else [bad]:
+                    out = retry(fn, out, group, given, r, inputs, rows)
+            attempts[bad] += -(-(rows - np.arange(bad.size)) // bad.size) if not one_by_one else 1
     except jax.errors.JaxRuntimeError as err:
         if "RESOURCE_EXHAUSTED" not in str(err):
             raise
@@ -227,45 +239,33 @@ def run(
             f"call or use a coarser voxel_size / a cropped scene"
         ) from None
     timing = {"seconds": time.perf_counter() - t0, "compile_seconds": compile_seconds}
-    return out, timing | {
-        "program": program,
-        "batch": n,
-        "per_pass": per_pass,
-        "attempts": attempts,
-    }
+    stats = {"program": program, "batch": n, "per_pass": per_pass, "attempts": attempts}
+    return out, timing | stats
 
 
-def retry(fn, out: Answer, bad, given, round_: int, fld, batch, devices, size) -> Answer:
-    """One more run of the program ``fn`` on ``size`` rows, copies of the infeasible problems
+def retry(fn, out: Answer, bad, given, round_: int, inputs, rows: int) -> Answer:
+    """One more run of the program ``fn`` on ``rows`` rows, copies of the infeasible problems
     ``bad``, each copy with its own seed; each problem takes its best feasible copy (lowest
-    cost), if any. ``out``: host answers of the n problems; ``fld``, ``batch``: their inputs."""
-    pick = bad[np.arange(size) % bad.size]
-    copy = np.arange(size) // bad.size
-    mixed = given[pick].astype(np.uint64) + 0x9E3779B1 * (1 + round_ * size + copy)
-    seeds = (mixed % 2**31).astype(np.uint32)
-    rows = jnp.asarray(pick)
-    batch = jax.tree.map(lambda a: a[rows], batch)
-    if fld.values.ndim == 4:  # many worlds: each copy reads its own problem's field
-        fld = jax.tree.map(lambda a: a[rows], fld)
-    if len(devices) > 1:
-        seeds, fld, batch = shard(devices, seeds, fld, batch)
-    else:
-        seeds, fld, batch = jax.device_put((seeds, fld, batch), devices[0])
-    again = jax.device_get(fn(seeds, fld, batch))
+    cost), if any. ``out``: host answers of the n problems; ``inputs(idx, seeds)``: the
+    program's inputs for those problems."""
+    pick = bad[np.arange(rows) % bad.size]
+    copy = np.arange(rows) // bad.size
+    mixed = given[pick].astype(np.uint64) + 0x9E3779B1 * (1 + round_ * rows + copy)
+    again = jax.device_get(fn(*inputs(list(pick), (mixed % 2**31).astype(np.uint32))))
     total = np.zeros(len(out.feasible), np.int64)
     np.add.at(total, pick, again.evaluations)
     best = {}
     for row, i in enumerate(pick):
         if again.feasible[row] and (i not in best or again.cost[row] < again.cost[best[i]]):
             best[i] = row
-    rows = np.array(list(best), dtype=np.int64)
-    src = np.array([best[i] for i in rows], dtype=np.int64)
+    mine = np.array(list(best), dtype=np.int64)
+    theirs = np.array([best[i] for i in mine], dtype=np.int64)
 
-    def take(mine, theirs):
-        mine = np.array(mine)
-        if rows.size:
-            mine[rows] = theirs[src]
-        return mine
+    def take(a, b):
+        a = np.array(a)
+        if mine.size:
+            a[mine] = b[theirs]
+        return a
 
     spent = out.evaluations + total  # the problem's own run and all its copies
     return jax.tree.map(take, out, again)._replace(evaluations=spent)
