@@ -24,6 +24,7 @@ BENCHMARKS = {
 KEYS = {"benchmark", "backend", "device", "date", "commit", "config", "rows", "summary"}
 
 
+@pytest.mark.slow  # every benchmark's --quick run: about 100 s on 2 cores
 def test_quick_benchmarks_write_results(tmp_path):
     env = {
         **os.environ,

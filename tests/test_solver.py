@@ -151,6 +151,7 @@ def test_same_seed_same_answer_and_no_recompile(stretch, family_scenes, config):
     assert c.stats["compile_seconds"] == 0.0 and not np.array_equal(a.q, c.q)
 
 
+@pytest.mark.slow  # compiles two vmapped batch programs (the GPU's path) on the CPU: ~60 s
 def test_passes_give_the_answers_of_one_pass(stretch, family_scenes, family_results, config):
     """solve_batch in passes of two problems (lax.map over vmapped passes) = one vmapped call.
     On the CPU the default is a pass per problem (each stops at its own patience)."""
@@ -208,6 +209,7 @@ def test_seeds_agree_on_a_well_posed_problem(stretch, family_scenes):
     assert max(costs) <= 1.01 * min(costs), costs
 
 
+@pytest.mark.slow  # compiles the dual PiPER's program: ~75 s on 2 cores
 def test_dual_arm_picks_the_nearer_arm(dual_piper):
     # a free-standing post with the target on its side, to the robot's left
     rng = np.random.default_rng(0)
