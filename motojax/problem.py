@@ -153,8 +153,9 @@ class SolverConfig:
     alternatives: up to this many other feasible docking poses, each at least
         min_separation (m) from the others in base position.
     retries: rounds in which the problems whose answer is infeasible are solved again with
-        other seeds (each round one more run of the same compiled program, its every row a copy
-        of one of them); a feasible answer from a copy replaces the infeasible one (0 = off).
+        other seeds; a feasible answer of a retry replaces the infeasible one (0 = off). None:
+        1 on a CPU, where only those problems run again, and 0 on an accelerator, where a
+        retry runs a whole pass again (benchmarks/results/solve_batch-gpu.json).
     problems_per_pass: ``solve_batch`` solves its problems in passes of at most this many
         (vmapped within a pass, passes one after another), so that device memory grows with the
         pass, not with B; None = one problem a pass on a CPU (each stops at its own patience),
@@ -184,7 +185,7 @@ class SolverConfig:
     alternatives: int = 3
     min_separation: float = 0.3
     problems_per_pass: int | None = None
-    retries: int = 1
+    retries: int | None = None
     trajectory_steps: int = 24
     max_base_step: float = 0.15
     max_joint_step: float = 0.25
@@ -222,7 +223,9 @@ class SolverConfig:
             put(name, getattr(self.anneal, name))
         for name in ("trajectory_steps", "waypoint_proposals"):
             put(name, V.count(name, getattr(self, name)))
-        for name in ("polish_steps", "repair_steps", "alternatives", "retries"):
+        if self.retries is not None:
+            put("retries", V.count("retries", self.retries, minimum=0))
+        for name in ("polish_steps", "repair_steps", "alternatives"):
             put(name, V.count(name, getattr(self, name), minimum=0))
         if self.problems_per_pass is not None:
             put("problems_per_pass", V.count("problems_per_pass", self.problems_per_pass))

@@ -223,7 +223,10 @@ def run(
             outs = jax.device_get(outs)
         out = jax.tree.map(lambda *a: np.concatenate(a)[:n], *outs)
         attempts = np.ones(n, np.int64)
-        for r in range(config.retries):
+        retries = config.retries
+        if retries is None:  # a CPU re-runs only the infeasible problems, an accelerator a pass
+            retries = 1 if devices[0].platform == "cpu" else 0
+        for r in range(retries):
             bad = np.flatnonzero(~np.asarray(out.feasible))
             if not bad.size:
                 break
