@@ -173,9 +173,18 @@ def test_passes_give_the_answers_of_one_pass(stretch, family_scenes, family_resu
 
 @pytest.mark.parametrize(
     "size, devices, per_pass, platform, want",
-    [(1024, 1, None, "gpu", 1024), (64, 1, None, "gpu", 64), (4096, 4, None, "gpu", 1024),
-     (8, 1, 3, "gpu", 2), (8, 4, 1, "gpu", 4), (12, 4, 5, "gpu", 4), (12, 2, 5, "gpu", 4),
-     (1024, 1, None, "cpu", 1), (16, 4, None, "cpu", 4), (8, 1, 4, "cpu", 4)],
+    [
+        (1024, 1, None, "gpu", 1024),
+        (64, 1, None, "gpu", 64),
+        (4096, 4, None, "gpu", 1024),
+        (8, 1, 3, "gpu", 2),
+        (8, 4, 1, "gpu", 4),
+        (12, 4, 5, "gpu", 4),
+        (12, 2, 5, "gpu", 4),
+        (1024, 1, None, "cpu", 1),
+        (16, 4, None, "cpu", 4),
+        (8, 1, 4, "cpu", 4),
+    ],
 )
 def test_pass_size(size, devices, per_pass, platform, want):
     config = mj.SolverConfig(problems_per_pass=per_pass)
@@ -199,8 +208,7 @@ def test_seeds_agree_on_a_well_posed_problem(stretch, family_scenes):
     # staying near the start dominates: one optimum, which every seed must find
     config = mj.SolverConfig(weights={"smoothness": 2.0}, **CONVERGED)
     results = [
-        mj.solve(stretch, scene, mj.DockingProblem(target, start), config, seed=s)
-        for s in range(4)
+        mj.solve(stretch, scene, mj.DockingProblem(target, start), config, seed=s) for s in range(4)
     ]
     bases = [r.base for r in results]
     spread = max(np.linalg.norm(a[:2] - b[:2]) for a in bases for b in bases)
