@@ -5,6 +5,7 @@ import os
 import subprocess
 import sys
 
+import jax
 import numpy as np
 import pytest
 
@@ -135,7 +136,10 @@ def test_many_worlds_match_one_by_one(stretch, worlds):
         np.testing.assert_allclose(batch[i].q, alone.q, atol=1e-4)
         assert batch[i].feasible == alone.feasible
     programs = solver.compile_count(stretch) + _cache.loaded_count(stretch)
-    assert programs == count + 1  # the B=1 program, once (compiled, or loaded from the cache)
+    # the B=1 program, once (compiled, or loaded from the cache); on one CPU device the batch
+    # itself ran its problems one by one on that program
+    one_by_one = jax.default_backend() == "cpu" and jax.local_device_count() == 1
+    assert programs == count + (0 if one_by_one else 1)
     with pytest.raises(ValueError, match="sequence of 3 Scenes"):
         mj.solve_batch(stretch, list(scenes_)[:2], np.array(targets), config=config)
 
