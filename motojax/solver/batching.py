@@ -193,6 +193,9 @@ def run(
         per_pass=0 if per_pass == rows else per_pass,
     )
 
+    if fields is None and len(devices) == 1:  # a shared field goes to the device once
+        fld = jax.device_put(as_default_float(fld), devices[0])
+
     def inputs(idx, seeds):
         """The program's inputs for problems ``idx`` (rows of the batch) with ``seeds``."""
         batch = as_default_float(stack([problems[i] for i in idx]))
