@@ -299,6 +299,15 @@ class Robot:
         q[:3] = 0.0
         return np.clip(q, self.lower, self.upper)
 
+    def tuck(self) -> np.ndarray | None:
+        """(dof - 3,) the arm joints of the model's `tuck` keyframe (the pose the arm drives
+        in), or None when the model has none."""
+        names = [self.model.key(k).name for k in range(self.model.nkey)]
+        if "tuck" not in names:
+            return None
+        q = self.model.key_qpos[names.index("tuck")][self.qpos_index[3:]].astype(np.float32)
+        return np.clip(q, self.lower[3:], self.upper[3:])
+
     def arm_index(self, arm: str | int | None) -> int | None:
         """Index of an arm by name, keypoint-site name or index; None stays None."""
         if arm is None:

@@ -31,6 +31,7 @@ def _answers(n, seed, t):
         radius=rng.uniform(t.r_min - 0.1, t.r_max + 0.1, n).astype(np.float32),
         region_violation=rng.uniform(0, 0.003, n).astype(np.float32),
         limit_margin=rng.uniform(-0.01, 0.1, n).astype(np.float32),
+        path_found=rng.uniform(size=n) > 0.05,
     )
     k = n // 4
     a.reach_error[:k] = t.reach_tol
@@ -60,6 +61,7 @@ def test_device_verdict_and_host_report_agree_with_the_definition():
         & (a.radius <= t.r_max + 1e-6)
         & (a.region_violation <= 1e-3 + 1e-6)
         & (a.limit_margin >= -1e-6)
+        & a.path_found
     )
     np.testing.assert_array_equal(on_device, want)
     np.testing.assert_array_equal(on_host, want)

@@ -110,11 +110,10 @@ def solve_batch(
         per_target = batching.problem_seeds(seed, len(targets))
         seed = [int(s) + j for s in per_target for j in range(len(arms))]
     out, stats = batching.run(robot, fld, config, problems, seed, extra_terms, verbose)
-    windows = [build.window_bounds(f) for f in per_world]
     results = []
     for b, target in enumerate(targets):
         per_arm = [
-            report.result(robot, config, out, b * len(arms) + j, a, target, stats, windows[b])
+            report.result(robot, config, out, b * len(arms) + j, a, target, stats)
             for j, a in enumerate(arms)
         ]
         results.append(report.choose(per_arm))
@@ -176,10 +175,7 @@ def _solve_pinned(robot, scene, target, start, config, seed, arm, region, verbos
         for a in arms
     ]
     out, stats = batching.run(robot, fld, config, problems, seed, None, verbose)
-    window = build.window_bounds(fld)
-    results = [
-        report.result(robot, config, out, j, a, target, stats, window) for j, a in enumerate(arms)
-    ]
+    results = [report.result(robot, config, out, j, a, target, stats) for j, a in enumerate(arms)]
     best = report.choose(results)
     best.q[:3] = start[:3]  # base is a view of q
     return best

@@ -63,6 +63,7 @@ def inputs(
     return Inputs(
         target=np.asarray(target, np.float32),
         start=np.asarray(start, np.float32),
+        tuck=np.asarray(start[3:] if robot.tuck() is None else robot.tuck(), np.float32),
         arm=np.int32(arm),
         offsets=offsets(robot, arm_offset),
         lower=lower,
@@ -233,13 +234,6 @@ def _window_shape(robot, config, voxel: float, box: np.ndarray) -> tuple[int, in
     cells = np.ceil(np.max(box[1] - box[0]) / voxel - 1e-6) + 1
     n_xy = n_one * (1 << max(0, int(np.ceil(np.log2(cells / n_one) - 1e-9))))
     return n_xy, n_xy, int(np.ceil((robot.extent[1] + 0.1) / voxel)) + 1
-
-
-def window_bounds(fld: field_lib.Field) -> np.ndarray:
-    """(2, 2) the xy corners of a field's grid (m)."""
-    origin = np.asarray(fld.origin, np.float64)[:2]
-    size = (np.asarray(np.shape(fld.values)[-3:-1]) - 1) * float(np.asarray(fld.voxel_size))
-    return np.stack([origin, origin + size])
 
 
 def _cut(scene: Scene, box: np.ndarray, shape: tuple[int, int, int]) -> field_lib.Field:

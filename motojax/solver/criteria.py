@@ -30,6 +30,11 @@ CRITERIA = {
     "radius": (1e-6, "radius {v:.3f} m outside [r_min, r_max] = [{r_min:.3f}, {r_max:.3f}]"),
     "base_region": (1e-3, "base footprint {v_cm:.1f} cm outside the allowed region"),
     "joint_limits": (1e-6, "joint {joint!r} beyond its limits"),
+    "path": (
+        0.0,
+        "no collision-free way for the base from the start: the free floor around the docking "
+        "pose ends near ({blocked_x:.2f}, {blocked_y:.2f}) m",
+    ),
 }
 
 
@@ -41,6 +46,7 @@ def values(a) -> dict[str, Any]:
         "radius": a.radius,
         "base_region": a.region_violation,
         "joint_limits": a.limit_margin,
+        "path": a.path_found,
     }
 
 
@@ -54,6 +60,7 @@ def margins(a, t: Thresholds) -> dict[str, Any]:
         "radius": 0.5 * ((t.r_max - t.r_min) - abs(2.0 * r - t.r_min - t.r_max)),
         "base_region": -a.region_violation,
         "joint_limits": a.limit_margin,
+        "path": 2.0 * a.path_found - 1.0,  # +1 with a way from the start, -1 without
     }
 
 

@@ -22,6 +22,7 @@ class Inputs(NamedTuple):
 
     target: jax.Array  # (3,)
     start: jax.Array  # (dof,)
+    tuck: jax.Array  # (dof - 3,) the arm's pose while the base drives (trajectory)
     arm: jax.Array  # () int32
     offsets: jax.Array  # (K, 3)
     lower: jax.Array  # (dof,) search box
@@ -53,7 +54,10 @@ class Answer(NamedTuple):
     feasible: jax.Array  # () every criterion met
     trajectory: jax.Array
     waypoint_clearance: jax.Array
+    waypoint_inside: jax.Array  # (T+1,) the robot lies inside the field window (was checked)
     reached: jax.Array
+    path_found: jax.Array  # () the floor has a way from the start to the docking pose
+    blocked_at: jax.Array  # (2,) where the way from the docking pose ends when it has none
     steps: jax.Array
     evaluations: jax.Array
     chains: Any = None  # Answer of the best other annealing chains (alternatives)

@@ -12,34 +12,29 @@ from motojax.solver import criteria, timing
 from motojax.solver.inputs import Answer
 
 
-def result(
-    robot, config: SolverConfig, out: Answer, i: int, arm: int, target, stats: dict, window=None
-):
-    """The DockingResult of row ``i`` of a batch of answers, its trajectory judged too.
-
-    ``window``: the (2, 2) xy corners of the field the program read; waypoints whose robot
-    reaches beyond it were not checked against the scene, and the note says so."""
+def result(robot, config: SolverConfig, out: Answer, i: int, arm: int, target, stats: dict):
+    """The DockingResult of row ``i`` of a batch of answers, its trajectory judged too: the
+    note says why it is not ok (no way, not reached, a waypoint's clearance, or waypoints
+    where the robot reaches beyond the field window, not checked against the scene)."""
     pick = jax.tree.map(lambda a: np.asarray(a[i]), out)
     if "attempts" in stats:  # per problem: how many seeds it took (``config.retries``)
         stats = stats | {"attempts": int(stats["attempts"][i])}
     res = judge(robot, config, pick, arm, target, stats)
     clear_wp = pick.waypoint_clearance[1:]
     note = ""
-    if not bool(pick.reached):
+    if not bool(pick.path_found):
+        note = res.report["path"]["why"]
+    elif not bool(pick.reached):
         note = f"trajectory did not reach the docking pose in {config.trajectory_steps} steps"
     elif clear_wp.size and clear_wp.min() < config.min_clearance:
         k = int(np.argmin(clear_wp)) + 1
         note = f"trajectory waypoint {k} has clearance {clear_wp.min() * 100:.1f} cm"
-    elif window is not None:
-        reach = robot.extent[0]
-        xy = pick.trajectory[:, :2]
-        out_of = np.any((xy - reach < window[0]) | (xy + reach > window[1]), axis=1)
-        if out_of.any():
-            k = np.flatnonzero(out_of)
-            note = (
-                f"trajectory waypoints {k[0]}-{k[-1]} reach beyond the field window around the "
-                f"target (the search radius plus the robot's reach): not checked against the scene"
-            )
+    elif not pick.waypoint_inside.all():
+        k = np.flatnonzero(~pick.waypoint_inside)
+        note = (
+            f"trajectory waypoints {k[0]}-{k[-1]} reach beyond the field window around the "
+            f"target (the search radius plus the robot's reach): not checked against the scene"
+        )
     res.stats.update(
         annealing_steps=int(pick.steps),
         evaluations=int(pick.evaluations),
@@ -90,6 +85,7 @@ def report(robot, config: SolverConfig, a: Answer) -> dict[str, dict]:
         "radius": [r_min, r_max],
         "base_region": 0.0,
         "joint_limits": 0.0,
+        "path": 1.0,
     }
     value = criteria.values(a)
     margin = {k: float(v) for k, v in a.margins.items()}
@@ -101,6 +97,8 @@ def report(robot, config: SolverConfig, a: Answer) -> dict[str, dict]:
         "r_max": r_max,
         "geom": geom,
         "joint": joint,
+        "blocked_x": float(a.blocked_at[0]),
+        "blocked_y": float(a.blocked_at[1]),
     }
     rows = {}
     for name, (_, why) in criteria.CRITERIA.items():
@@ -115,6 +113,8 @@ def report(robot, config: SolverConfig, a: Answer) -> dict[str, dict]:
     rows["clearance"] |= {"geom": geom, "eps0": config.eps0}
     rows["base_region"]["applied"] = bool(a.region_applied)
     rows["joint_limits"]["joint"] = joint
+    if not ok["path"]:
+        rows["path"]["blocked_at"] = [details["blocked_x"], details["blocked_y"]]
     return rows
 
 

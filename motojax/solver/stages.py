@@ -46,13 +46,16 @@ def dock_one(robot: Robot, static: Static, key, fld, p: Inputs) -> Answer:
     answer = verify(robot, static, fld, p, q)
     fixed, repair_evals = repair(robot, static, fld, p, answer)
     answer, chains = judge(robot, static, fld, p, answer, fixed, res)
-    traj, wp_clear, reached, traj_evals = trajectory(robot, static, k_traj, fld, p, answer.q)
+    drive = trajectory(robot, static, k_traj, fld, p, answer.q)
+    found, blocked_at = drive.floor.found, drive.floor.blocked_at
+    answer = with_verdict(answer._replace(path_found=found, blocked_at=blocked_at), p)
     return answer._replace(
-        trajectory=traj,
-        waypoint_clearance=wp_clear,
-        reached=reached,
+        trajectory=drive.waypoints,
+        waypoint_clearance=drive.clearance,
+        waypoint_inside=drive.inside,
+        reached=drive.reached,
         steps=res.steps,
-        evaluations=res.evaluations + polish_evals + repair_evals + traj_evals,
+        evaluations=res.evaluations + polish_evals + repair_evals + drive.evaluations,
         chains=chains,
     )
 
@@ -200,10 +203,18 @@ def verify(robot: Robot, static: Static, fld, p: Inputs, q) -> Answer:
         feasible=jnp.ones((), bool),
         trajectory=q[None],
         waypoint_clearance=d[i][None],
+        waypoint_inside=jnp.ones(1, bool),
         reached=jnp.ones((), bool),
+        path_found=jnp.ones((), bool),
+        blocked_at=jnp.zeros(2, q.dtype),
         steps=zero,
         evaluations=zero,
     )
+    return with_verdict(answer, p)
+
+
+def with_verdict(answer: Answer, p: Inputs) -> Answer:
+    """``answer`` with its margins and verdict computed from its numbers (``criteria``)."""
     margin = criteria.margins(answer, thresholds(p))
     feasible = jnp.all(jnp.stack(list(criteria.met(margin).values())))
     return answer._replace(margins=margin, feasible=feasible)

@@ -1,19 +1,57 @@
-"""Algorithm 1's trajectory stage: waypoints from the start to the docking pose, each scored by
-the pipeline's one objective (user terms and the region included) plus progress to the goal."""
+"""Algorithm 1's trajectory stage: waypoints from the start to the docking pose, each optimised
+on the pipeline's one objective (user terms and the region included), smoothness to the
+previous waypoint, and progress along the floor's navigation function (``path``).
+
+For t = 1..T a waypoint is searched in the box of ``p.step`` around the previous one: a few
+rounds of proposals around a centre that moves by annealing acceptance (a worse round best is
+taken with probability exp(-worse / temperature), the temperature falling each round), the
+proposals narrowing each round (the last is the local refinement); the best few by score get
+the verdict's clearance check. Progress is measured along the navigation function, so the
+base follows the cheapest way around obstacles instead of the straight line. The arm stays
+at its driving pose (the robot's ``tuck`` keyframe, else the start's arm) and unfolds towards
+the docking pose over the last steps, when the base's remaining steps along the way come down
+to the arm's; the keypoint and margin terms weigh in as it unfolds.
+"""
 
 from __future__ import annotations
 
+from typing import NamedTuple
+
 import jax
 import jax.numpy as jnp
+import numpy as np
 
 from motojax.kernels import costs
 from motojax.robot import Robot
+from motojax.solver import path
 from motojax.solver.inputs import Inputs, Static
-from motojax.solver.objective import clearances, context, objective, verdict_clearances
+from motojax.solver.objective import (
+    coarse,
+    context,
+    objective,
+    verdict_clearances,
+)
 
 # Waypoint proposals per step that get the verdict's clearance check (the rest are ranked by
 # the objective only); see benchmarks/results/stages-cpu.json.
 DENSE_WAYPOINTS = 8
+# Proposal spread per round, in step boxes: wide, narrower, then the local refinement.
+ROUNDS = (0.5, 0.2, 0.05)
+# Headings of the deterministic base proposals: one step along each, descending the way.
+HEADINGS = 16
+STAY = 1e8  # rank of staying put among the checked proposals: after every clear move
+TEMPERATURE = 0.1  # of the first round, in units of one step of progress; x0.3 per round
+
+
+class Drive(NamedTuple):
+    """Algorithm 1's answer: the waypoints and what is known of them."""
+
+    waypoints: jax.Array  # (T+1, dof) from the start to the goal (when reached)
+    clearance: jax.Array  # (T+1,) by the verdict's geometry
+    inside: jax.Array  # (T+1,) whether the robot lies inside the field window (checked)
+    reached: jax.Array  # () the last waypoint is the goal
+    evaluations: jax.Array  # () objective evaluations spent
+    floor: path.Floor  # the navigation function: whether a way exists, where it ends
 
 
 def delta(a, b):
@@ -22,43 +60,114 @@ def delta(a, b):
     return d.at[..., 2].set(costs.wrap_angle(d[..., 2]))
 
 
+def driving_radius(robot: Robot, arm) -> jax.Array:
+    """() horizontal reach (m) of the robot's surface from its base origin with the arm at
+    ``arm``: the disc that holds it at any yaw."""
+    q = jnp.concatenate([jnp.zeros(3, arm.dtype), arm])
+    return jnp.max(jnp.linalg.norm(robot.check_points(q)[:, :2], axis=-1))
+
+
 @jax.named_scope("trajectory")
 def trajectory(robot: Robot, static: Static, key, fld, p: Inputs, goal):
-    """Waypoints from ``p.start`` towards the docking pose ``goal`` (dof,).
+    """Waypoints from ``p.start`` to the docking pose ``goal`` (dof,), Algorithm 1.
 
-    Each waypoint is the best of a batch of proposals confined to the box of ``p.step`` around
-    the previous waypoint (the straight step towards the goal is always one of them), scored by
-    the objective with smoothness to the previous waypoint, plus progress to the goal; the best
-    few by score are checked with the verdict's clearance. Once the goal is within one step it
-    is taken and kept: no jump exceeds the step limits.
-    Returns (T+1, dof) waypoints, (T+1,) their clearance, whether the goal was reached, evals.
-    """
-    n = static.waypoint_proposals
+    Returns a ``Drive``."""
     w = p.params.weights
     score_fn = objective(static, p.params)
+    r_in = path.inscribed_radius(np.asarray(static.footprint))
+    floor = path.plan(
+        coarse(fld, static.coarsen),
+        p.start[:2],
+        goal[:2],
+        r_in,
+        driving_radius(robot, p.tuck),
+        p.min_clearance,
+    )
+    base_step = jnp.min(p.step[:2])
+    arm_span = jnp.max(jnp.abs(goal[3:] - p.tuck) / p.step[3:], initial=0.0)
+    angles = 2 * jnp.pi * jnp.arange(HEADINGS) / HEADINGS
+    ring = base_step * jnp.stack([jnp.cos(angles), jnp.sin(angles)], -1)
+    n = static.waypoint_proposals
+
+    def references(prev):
+        """Where the arm should be next and how much the docking terms count: the arm unfolds
+        once the base's remaining steps along the way come down to the arm's."""
+        left = path.togo_at(floor, prev[:2]) / base_step
+        unfold = jnp.clip(1.0 - (left - 1.0) / jnp.maximum(arm_span, 1.0), 0.0, 1.0)
+        return p.tuck + unfold * (goal[3:] - p.tuck), unfold
 
     def advance(prev, k):
+        arm_ref, unfold = references(prev)
+        ctx = context(robot, fld, p, start=prev)
+
+        def score(cand):
+            total, terms = score_fn(cand, ctx)
+            docking = terms["keypoint"] + terms["margin"]
+            togo = path.togo_at(floor, cand[:, :2]) / base_step
+            yaw = jnp.abs(costs.wrap_angle(goal[2] - cand[:, 2])) / p.step[2]
+            arm = jnp.sum(jnp.abs(cand[:, 3:] - arm_ref) / p.step[3:], axis=-1)
+            return total - (1.0 - unfold) * docking + w.keypoint * 0.1 * (togo + yaw + arm)
+
+        def inside(cand):
+            cand = prev + jnp.clip(delta(prev, cand), -p.step, p.step)
+            return cand.at[:, 3:].set(jnp.clip(cand[:, 3:], p.lower[3:], p.upper[3:]))
+
+        # one step along each heading, yaw and arm straight towards their references
+        turn = costs.wrap_angle(goal[2:3] - prev[2:3])
+        rest = jnp.clip(jnp.concatenate([turn, arm_ref - prev[3:]]), -p.step[2:], p.step[2:])
+        headings = prev + jnp.concatenate([ring, jnp.tile(rest, (HEADINGS, 1))], axis=-1)
+        # the straight step to the goal and staying put (clear when the last waypoint was)
+        fixed = inside(jnp.concatenate([goal[None], prev[None], headings]))[:n]
+        keys = jax.random.split(k, len(ROUNDS))
+
+        def round_(carry, xs):
+            centre, centre_f, elite, elite_f = carry
+            spread, temp, kr, first = xs
+            k_prop, k_accept = jax.random.split(kr)
+            noise = jax.random.normal(k_prop, (n, prev.shape[0]), prev.dtype)
+            cand = inside(centre + spread * noise * p.step)
+            cand = jnp.where(first, cand.at[: len(fixed)].set(fixed), cand)
+            f = score(cand)
+            b = jnp.argmin(f)
+            worse = jnp.maximum(f[b] - centre_f, 0.0)
+            accept = jax.random.uniform(k_accept) < jnp.exp(-worse / temp)
+            centre, centre_f = jnp.where(accept, cand[b], centre), jnp.where(accept, f[b], centre_f)
+            pool, pool_f = jnp.concatenate([elite, cand]), jnp.concatenate([elite_f, f])
+            _, top = jax.lax.top_k(-pool_f, DENSE_WAYPOINTS)
+            return (centre, centre_f, pool[top], pool_f[top]), None
+
+        temps = TEMPERATURE * w.keypoint * 0.1 * 0.3 ** jnp.arange(len(ROUNDS))
+        init = (  # the first round's best is always taken: the centre starts at no score
+            prev,
+            jnp.asarray(jnp.inf, prev.dtype),
+            jnp.broadcast_to(prev, (DENSE_WAYPOINTS, prev.shape[0])),
+            jnp.full(DENSE_WAYPOINTS, jnp.inf, prev.dtype),
+        )
+        xs = (jnp.asarray(ROUNDS, prev.dtype), temps, keys, jnp.arange(len(ROUNDS)) == 0)
+        (_, _, elite, elite_f), _ = jax.lax.scan(round_, init, xs)
+        # The best few get the clearance check and the best clear one is taken; staying put
+        # takes the last place, taken only when no move is clear; else the least in collision.
+        elite, elite_f = elite.at[-1].set(prev), elite_f.at[-1].set(STAY)
+        clear = jnp.min(verdict_clearances(robot, static, fld, p, elite), axis=-1)
+        short = p.min_clearance - clear
+        best = elite[jnp.argmin(jnp.where(short <= 0, elite_f, 2 * STAY + short))]
         to_goal = delta(prev, goal)
-        direct = prev + jnp.clip(to_goal, -p.step, p.step)
-        u = jax.random.uniform(k, (n - 1, prev.shape[0]), minval=-1.0, maxval=1.0)
-        cand = jnp.concatenate([direct[None], prev + u * p.step], axis=0)
-        cand = cand.at[:, 3:].set(jnp.clip(cand[:, 3:], p.lower[3:], p.upper[3:]))
-        total, _ = score_fn(cand, context(robot, fld, p, start=prev))
-        score = total + w.keypoint * 0.1 * jnp.sum(jnp.abs(delta(cand, goal)) / p.step, axis=-1)
-        # Rank all by score, check the clearance of the top few; the straight step always
-        # takes the last of those places (ranked -inf first, then put back).
-        _, top = jax.lax.top_k((-score).at[0].set(-jnp.inf), min(n, DENSE_WAYPOINTS))
-        top = top.at[-1].set(0)
-        clear = jnp.min(clearances(robot, fld, p, cand[top]), axis=-1)
-        best = cand[top[jnp.argmin(score[top] + 1e3 * jax.nn.relu(p.min_clearance - clear))]]
         arrived = jnp.all(jnp.abs(to_goal) <= p.step)
         nxt = jnp.where(arrived, prev + to_goal, best)
         return nxt, nxt
 
     keys = jax.random.split(key, static.trajectory_steps)
-    last, path = jax.lax.scan(advance, p.start, keys)
-    traj = jnp.concatenate([p.start[None], path], axis=0)
+    last, waypoints = jax.lax.scan(advance, p.start, keys)
+    traj = jnp.concatenate([p.start[None], waypoints], axis=0)
     traj = traj.at[:, 2].set(costs.wrap_angle(traj[:, 2]))
-    clear = jnp.min(verdict_clearances(robot, static, fld, p, traj), axis=-1)
-    reached = jnp.all(jnp.abs(delta(last, goal)) <= 1e-5)
-    return traj, clear, reached, jnp.int32(static.trajectory_steps * n)
+    xy = robot.verdict_points(traj, static.voxel)[..., :2]
+    low = fld.origin[:2]
+    high = low + fld.voxel_size * (jnp.asarray(fld.values.shape[:2]) - 1)
+    return Drive(
+        waypoints=traj,
+        clearance=jnp.min(verdict_clearances(robot, static, fld, p, traj), axis=-1),
+        inside=jnp.all((xy >= low) & (xy <= high), axis=(-2, -1)),
+        reached=jnp.all(jnp.abs(delta(last, goal)) <= 1e-5),
+        evaluations=jnp.int32(static.trajectory_steps * len(ROUNDS) * n),
+        floor=floor,
+    )

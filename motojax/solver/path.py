@@ -1,0 +1,155 @@
+"""The base's way to the docking pose: a navigation function on the floor (Algorithm 1's seed).
+
+The floor under the field window is a grid (the annealer's coarse cells, 4-5 cm). Each cell's
+clearance is the distance from the vertical column above it to the scene, over the robot's
+height. A cell where even the disc inscribed in the base's footprint would touch the scene is
+blocked; elsewhere a cell costs more the closer the scene comes to the disc that holds the
+driving robot at any yaw. A wavefront from the docking pose's cell then gives every cell the
+cost of its cheapest 8-connected way to the goal (``togo``, cost-weighted metres): waypoints
+that descend it go around obstacles, and a start the wavefront never reached has no path.
+"""
+
+from __future__ import annotations
+
+from typing import NamedTuple
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from motojax.kernels import field as field_lib
+
+UNREACHED = 1e6  # togo of cells the wavefront did not reach (finite, so that it interpolates)
+NEAR_COST = 20.0  # extra cost per metre of a cell where the scene touches the driving disc
+SWEEPS_PER_CHECK = 8  # relaxation sweeps between two convergence checks
+
+_NEIGHBOURS = tuple((i, j) for i in (-1, 0, 1) for j in (-1, 0, 1) if (i, j) != (0, 0))
+
+
+class Floor(NamedTuple):
+    """The navigation function of one problem."""
+
+    togo: jax.Array  # (nx, ny) cost of the cheapest way from each cell to the goal
+    origin: jax.Array  # (2,) xy of cell (0, 0)'s centre
+    cell: jax.Array  # () cell size (m)
+    found: jax.Array  # () whether the start's cell was reached
+    blocked_at: jax.Array  # (2,) xy of the reached cell nearest the start (where the way ends)
+
+
+def inscribed_radius(footprint: np.ndarray) -> float:
+    """Radius (m) of the largest disc about the base origin inside the convex outline of the
+    base-frame ``footprint`` points (n, 2); 0 when the origin lies outside it."""
+    pts = np.asarray(footprint, np.float64)
+    centre = pts.mean(axis=0)
+    ring = pts[np.argsort(np.arctan2(*(pts - centre).T[::-1]))]
+    a, b = ring, np.roll(ring, -1, axis=0)
+    edge = b - a
+    t = np.clip(np.sum(-a * edge, axis=1) / np.maximum(np.sum(edge**2, axis=1), 1e-12), 0, 1)
+    dist = np.linalg.norm(a + t[:, None] * edge, axis=1)
+    inside = np.all(edge[:, 0] * -a[:, 1] - edge[:, 1] * -a[:, 0] >= -1e-9)
+    return float(dist.min()) if inside else 0.0
+
+
+def column_clearance(fld: field_lib.Field) -> jax.Array:
+    """(nx, ny) distance from each floor cell's vertical column to the scene: the minimum over
+    the field's heights (which span the robot's), and beyond the field's truncation, the
+    distance to the nearest cell holding scene points (an exact transform on the grid: the
+    driving robot reaches farther than the truncation)."""
+    column = jnp.min(fld.values, axis=-1)
+    beyond = distance_transform(column < 0.5 * fld.voxel_size) * fld.voxel_size
+    return jnp.where(column < fld.far - 1e-4, column, jnp.maximum(column, beyond))
+
+
+def distance_transform(occupied: jax.Array) -> jax.Array:
+    """(nx, ny) Euclidean distance (in cells) from each cell to the nearest ``occupied`` one
+    (inf when none is): the minimum over rows, then over columns, of squared offsets."""
+    nx, ny = occupied.shape
+    big = jnp.asarray(jnp.inf, jnp.float32)
+    along_y = (jnp.arange(ny)[:, None] - jnp.arange(ny)[None, :]) ** 2  # (y, y')
+    cols = jnp.min(jnp.where(occupied[:, None, :], along_y[None], big), axis=-1)  # (x, y)
+    along_x = (jnp.arange(nx)[:, None] - jnp.arange(nx)[None, :]) ** 2  # (x, x')
+    return jnp.sqrt(jnp.min(along_x[:, :, None] + cols[None, :, :], axis=1))
+
+
+def cell_costs(column, r_in, r_drive, min_clearance, cell) -> jax.Array:
+    """(nx, ny) cost of crossing each cell (m): its size, plus ``NEAR_COST`` per metre by which
+    the scene comes inside the driving disc ``r_drive`` + ``min_clearance``; ``UNREACHED`` where
+    the scene is inside the base's inscribed disc ``r_in``."""
+    near = jnp.maximum(r_drive + min_clearance - r_in, 1e-3)
+    extra = NEAR_COST * jax.nn.relu(r_drive + min_clearance - column) / near
+    return jnp.where(column < r_in, UNREACHED, cell * (1.0 + extra))
+
+
+def wavefront(cost: jax.Array, goal: jax.Array) -> jax.Array:
+    """(nx, ny) cost of the cheapest 8-connected way from each cell to the cell ``goal`` (2,)
+    (int), an edge costing its length in cells times the mean of its two cells' costs (none
+    into or out of a blocked cell); ``UNREACHED`` where none exists. Relaxation sweeps until nothing changes (a bound of one
+    sweep per cell keeps the loop finite)."""
+    nx, ny = cost.shape
+    togo = jnp.full((nx, ny), UNREACHED, cost.dtype).at[goal[0], goal[1]].set(0.0)
+    padded_cost = jnp.pad(cost, 1, constant_values=UNREACHED)
+
+    def sweep(g, _):
+        padded = jnp.pad(g, 1, constant_values=UNREACHED)
+        best = g
+        for i, j in _NEIGHBOURS:
+            window = (slice(1 + i, 1 + i + nx), slice(1 + j, 1 + j + ny))
+            other = padded_cost[window]
+            edge = np.hypot(i, j) * 0.5 * (cost + other)
+            edge = jnp.where(jnp.maximum(cost, other) >= UNREACHED, UNREACHED, edge)
+            best = jnp.minimum(best, padded[window] + edge)
+        return jnp.minimum(best, UNREACHED), None
+
+    def body(state):
+        g, _, n = state
+        new, _ = jax.lax.scan(sweep, g, None, length=SWEEPS_PER_CHECK)
+        return new, jnp.any(new < g), n + SWEEPS_PER_CHECK
+
+    def more(state):
+        return state[1] & (state[2] < nx * ny)
+
+    togo, _, _ = jax.lax.while_loop(more, body, (togo, jnp.bool_(True), jnp.int32(0)))
+    return togo
+
+
+def plan(fld: field_lib.Field, start_xy, goal_xy, r_in, r_drive, min_clearance) -> Floor:
+    """The navigation function to ``goal_xy`` on the floor of ``fld`` (a coarse field serves),
+    for a base whose footprint holds the disc ``r_in`` and whose driving pose fits in
+    ``r_drive``. The start's and the goal's cells are never blocked: the robot stands there."""
+    cell = fld.voxel_size
+    origin = fld.origin[:2]
+    shape = jnp.asarray(fld.values.shape[:2])
+    column = column_clearance(fld)
+    cost = cell_costs(column, r_in, r_drive, min_clearance, cell)
+    s, g = (_cell_of(xy, origin, cell, shape) for xy in (start_xy, goal_xy))
+    cost = cost.at[s[0], s[1]].set(cell).at[g[0], g[1]].set(cell)
+    togo = wavefront(cost, g)
+    reached = togo < 0.5 * UNREACHED
+    ij = jnp.stack(jnp.meshgrid(*(jnp.arange(n) for n in togo.shape), indexing="ij"), -1)
+    centres = origin + cell * ij
+    gap = jnp.where(reached, jnp.sum((centres - start_xy) ** 2, axis=-1), jnp.inf)
+    nearest = jnp.unravel_index(jnp.argmin(gap), togo.shape)
+    return Floor(togo, origin, cell, reached[s[0], s[1]], centres[nearest])
+
+
+def togo_at(floor: Floor, xy) -> jax.Array:
+    """(...) the navigation function at points ``xy`` (..., 2), bilinear between cell centres;
+    outside the grid, its value at the nearest point of the grid plus the distance to it."""
+    n = jnp.asarray(floor.togo.shape, xy.dtype)
+    u = (xy - floor.origin) / floor.cell
+    inside = jnp.clip(u, 0.0, n - 1.0)
+    i0 = jnp.clip(jnp.floor(inside), 0.0, n - 2.0)
+    f = inside - i0
+    i0 = i0.astype(jnp.int32)
+    t = floor.togo
+    v = 0.0
+    for a in (0, 1):
+        for b in (0, 1):
+            w = (f[..., 0] if a else 1 - f[..., 0]) * (f[..., 1] if b else 1 - f[..., 1])
+            v = v + w * t[i0[..., 0] + a, i0[..., 1] + b]
+    return v + floor.cell * jnp.linalg.norm(u - inside, axis=-1)
+
+
+def _cell_of(xy, origin, cell, shape) -> jax.Array:
+    """(2,) int index of the cell nearest ``xy`` (clamped into the grid)."""
+    return jnp.clip(jnp.round((xy - origin) / cell), 0, shape - 1).astype(jnp.int32)

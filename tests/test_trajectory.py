@@ -1,0 +1,177 @@
+"""Algorithm 1's trajectory: around an obstacle the straight line would hit, within the limits,
+every waypoint clear by the independent reference (MuJoCo C kinematics, exact distances); no
+way to the goal makes the answer infeasible and says where; the floor's navigation function
+against SciPy's Dijkstra and distance transform."""
+
+from importlib import resources
+
+import jax.numpy as jnp
+import numpy as np
+import pytest
+from scipy import ndimage
+from scipy.sparse import coo_matrix
+from scipy.sparse.csgraph import dijkstra
+
+import motojax as mj
+from benchmarks import reference
+from motojax.solver import build, path
+
+VOXEL = 0.04
+CONFIG = mj.SolverConfig(num_chains=16, proposals_per_chain=32, max_steps=10)
+TARGET = np.array([1.75, 0.0, 0.8])  # on the near edge of the table
+WALL = (0.8, 0.85, -1.2, 0.5)  # x0, x1, y0, y1: across the straight way from the start
+
+
+def _box(x0, x1, y0, y1, z1, spacing=0.02):
+    """Points on the sides and top of the box [x0, x1] x [y0, y1] x [0, z1]."""
+    xs, ys = np.arange(x0, x1 + 1e-9, spacing), np.arange(y0, y1 + 1e-9, spacing)
+    zs = np.arange(0.0, z1 + 1e-9, spacing)
+    faces = []
+    for x in (x0, x1):
+        y, z = np.meshgrid(ys, zs)
+        faces.append(np.stack([np.full(y.size, x), y.ravel(), z.ravel()], 1))
+    for y in (y0, y1):
+        x, z = np.meshgrid(xs, zs)
+        faces.append(np.stack([x.ravel(), np.full(x.size, y), z.ravel()], 1))
+    x, y = np.meshgrid(xs, ys)
+    faces.append(np.stack([x.ravel(), y.ravel(), np.full(x.size, z1)], 1))
+    return np.concatenate(faces)
+
+
+def _table():
+    return _box(1.6, 2.2, -0.4, 0.4, 0.75)
+
+
+@pytest.fixture(scope="module")
+def around_wall(stretch):
+    points = np.concatenate([_table(), _box(*WALL, 1.4)])
+    scene = mj.Scene.from_points(points, voxel_size=VOXEL)
+    start = stretch.home()
+    start[:2] = [0.3, 0.0]
+    res = mj.solve(stretch, scene, mj.DockingProblem(TARGET, start=start), CONFIG)
+    return points, start, res
+
+
+def _crosses_wall(a, b):
+    """Whether the segment a-b (2,) passes through the wall's footprint."""
+    t = np.linspace(0, 1, 200)[:, None]
+    xy = a + t * (b - a)
+    x0, x1, y0, y1 = WALL
+    return bool(np.any((xy[:, 0] >= x0) & (xy[:, 0] <= x1) & (xy[:, 1] >= y0) & (xy[:, 1] <= y1)))
+
+
+def test_the_base_drives_around_a_wall_within_every_limit(stretch, around_wall):
+    points, start, res = around_wall
+    assert _crosses_wall(start[:2], res.base[:2])  # the straight way is blocked
+    assert res.feasible, res.reason
+    assert res.stats["trajectory_ok"], res.stats["trajectory_note"]
+    traj, times = res.trajectory, res.trajectory_time
+    np.testing.assert_allclose(traj[0], start, atol=1e-6)
+    np.testing.assert_allclose(traj[-1], res.q, atol=1e-5)
+    for a, b in zip(traj[:-1, :2], traj[1:, :2], strict=True):
+        assert not _crosses_wall(a, b)
+    # every consecutive pair within the speed limits at the returned times
+    dt = np.diff(times)
+    d = np.diff(traj, axis=0)
+    d[:, 2] = np.angle(np.exp(1j * d[:, 2]))
+    moving = dt > 0
+    assert np.all(np.abs(d[~moving]) < 1e-9)
+    rate = np.abs(d[moving]) / dt[moving, None]
+    assert np.all(np.hypot(*d[moving, :2].T) / dt[moving] <= CONFIG.max_base_speed * (1 + 1e-6))
+    assert np.all(rate[:, 2] <= CONFIG.max_yaw_rate * (1 + 1e-6))
+    assert np.all(rate[:, 3:] <= CONFIG.max_joint_speed * (1 + 1e-6))
+    # every waypoint clear by the reference, within the verdict's bound at this voxel size
+    judge = reference.Judge(stretch, points, TARGET, contact_radius=CONFIG.contact_radius)
+    clear = np.array([judge(q)["clearance"] for q in traj])
+    assert clear.min() >= CONFIG.min_clearance - (VOXEL / 2 + 0.002), clear.round(3)
+    # the arm drives at the start's pose (Stretch has no tuck keyframe) and unfolds near the end
+    far = np.linalg.norm(traj[:, :2] - res.base[:2], axis=1) > 0.6
+    assert far.sum() >= 5
+    assert np.abs(traj[far, 3:] - start[3:]).max() < 0.1
+
+
+def test_no_way_to_the_docking_pose_is_infeasible_and_says_where(stretch):
+    """The table stands in a closed room; the robot starts outside it."""
+    ring = [(0.9, 0.95, -1.3, 1.3), (2.9, 2.95, -1.3, 1.3), (0.9, 2.95, -1.3, -1.25),
+            (0.9, 2.95, 1.25, 1.3)]  # fmt: skip
+    points = np.concatenate([_table(), *(_box(*r, 1.4) for r in ring)])
+    scene = mj.Scene.from_points(points, voxel_size=VOXEL)
+    start = stretch.home()
+    start[:2] = [0.2, 0.0]
+    res = mj.solve(stretch, scene, mj.DockingProblem(TARGET, start=start), CONFIG)
+    assert not res.feasible
+    assert "no collision-free way for the base" in res.reason
+    row = res.report["path"]
+    assert not row["ok"] and row["why"] in res.reason
+    x, y = row["blocked_at"]
+    assert 0.95 <= x <= 2.9 and -1.25 <= y <= 1.25  # inside the room
+    assert x - 0.95 < 0.4  # by the wall that faces the start
+    assert not res.stats["trajectory_ok"] and row["why"] == res.stats["trajectory_note"]
+    # the pose itself meets every other criterion: it is the way that is missing
+    assert all(r["ok"] for k, r in res.report.items() if k != "path")
+
+
+def _grid_graph(cost):
+    """The 8-connected grid as a sparse graph with the wavefront's edge costs."""
+    nx, ny = cost.shape
+    idx = np.arange(nx * ny).reshape(nx, ny)
+    rows, cols, weights = [], [], []
+    for di in (-1, 0, 1):
+        for dj in (-1, 0, 1):
+            if (di, dj) == (0, 0):
+                continue
+            a = idx[max(0, -di) : nx - max(0, di), max(0, -dj) : ny - max(0, dj)]
+            b = idx[max(0, di) : nx + min(0, di) or None, max(0, dj) : ny + min(0, dj) or None]
+            ca, cb = cost.ravel()[a.ravel()], cost.ravel()[b.ravel()]
+            ok = (ca < path.UNREACHED) & (cb < path.UNREACHED)
+            rows.append(a.ravel()[ok])
+            cols.append(b.ravel()[ok])
+            weights.append(np.hypot(di, dj) * 0.5 * (ca + cb)[ok])
+    edges = (np.concatenate(rows), np.concatenate(cols))
+    return coo_matrix((np.concatenate(weights), edges), shape=(nx * ny, nx * ny))
+
+
+@pytest.mark.parametrize("seed", range(3))
+def test_wavefront_matches_dijkstra(seed):
+    rng = np.random.default_rng(seed)
+    cost = rng.uniform(0.5, 3.0, (23, 31)).astype(np.float32)
+    cost[rng.uniform(size=cost.shape) < 0.25] = path.UNREACHED
+    goal = np.array([11, 15])
+    cost[tuple(goal)] = 1.0
+    got = np.asarray(path.wavefront(jnp.asarray(cost), jnp.asarray(goal)))
+    want = dijkstra(_grid_graph(cost).tocsr(), indices=goal[0] * 31 + goal[1]).reshape(23, 31)
+    reached = np.isfinite(want)
+    assert 0.3 < reached.mean() < 1.0  # some cells are cut off
+    np.testing.assert_allclose(got[reached], want[reached], rtol=1e-5)
+    assert np.all(got[~reached] == path.UNREACHED)
+
+
+def test_distance_transform_matches_scipy():
+    rng = np.random.default_rng(0)
+    occupied = rng.uniform(size=(37, 29)) < 0.03
+    got = np.asarray(path.distance_transform(jnp.asarray(occupied)))
+    np.testing.assert_allclose(got, ndimage.distance_transform_edt(~occupied), atol=1e-5)
+
+
+def test_inscribed_radius_of_outlines():
+    square = np.array([[-0.2, -0.2], [0.2, -0.2], [0.2, 0.2], [-0.2, 0.2], [0.0, 0.2]])
+    assert path.inscribed_radius(square) == pytest.approx(0.2)
+    assert path.inscribed_radius(square + [0.15, 0.0]) == pytest.approx(0.05)
+    assert path.inscribed_radius(square + [0.3, 0.0]) == 0.0  # the origin lies outside
+
+
+def test_the_tuck_keyframe_is_the_driving_arm(stretch):
+    source = resources.files("motojax.assets").joinpath("stretch.xml").read_text()
+    tucked = source.replace(
+        '<key name="home" qpos="0 0 0 0.3 0 0"/>',
+        '<key name="home" qpos="0 0 0 0.3 0 0"/>\n    <key name="tuck" qpos="0 0 0 0.2 0 0.4"/>',
+    )
+    assert tucked != source
+    robot = mj.Robot.from_mjcf(tucked, keypoint_sites=["grasp_center"])
+    np.testing.assert_allclose(robot.tuck(), [0.2, 0.0, 0.4], atol=1e-6)
+    np.testing.assert_allclose(robot.home()[3:], [0.3, 0.0, 0.0], atol=1e-6)
+    assert stretch.tuck() is None
+    fld = mj.Scene.from_points(_table(), voxel_size=VOXEL).field
+    for r, want in ((robot, [0.2, 0.0, 0.4]), (stretch, stretch.home()[3:])):
+        p = build.inputs(r, CONFIG, TARGET, r.home(), 0, None, fld=fld)
+        np.testing.assert_allclose(p.tuck, want, atol=1e-6)
