@@ -146,7 +146,12 @@ def _add_solve(sub) -> None:
     p.add_argument("--voxel", type=float, default=0.02, help="distance-field voxel (m)")
     p.add_argument("--seed", type=_seed, default=0, help="solver seed (default: 0)")
     p.add_argument("--out", default="result.json", help="result JSON (default: %(default)s)")
-    p.add_argument("--plot", metavar="PNG", help="also write a top-down plot")
+    p.add_argument(
+        "--plot",
+        metavar="PNG",
+        help="also write a figure: the driven path with its time from above, the arm along the "
+        "path from the side",
+    )
     p.add_argument("--glb", metavar="GLB", help="also write the scene and robot as GLB")
     _common(p)
     p.set_defaults(func=run_solve)
@@ -435,7 +440,7 @@ def run_solve(args: argparse.Namespace) -> int:
     extra = {"robot": robot.name, "joint_names": list(robot.joint_names), "scene": args.scene}
     _write_json(result, Path(args.out), extra)
     if args.plot:
-        _viz().plot_topdown(robot, scene, result, path=args.plot, config=config)
+        _viz().plot_docking(robot, scene, result, path=args.plot, config=config)
     if args.glb:
         _viz().export_glb(robot, scene, result.q, args.glb, target=result.target)
     _say(f"wrote {', '.join(p for p in (args.out, args.plot, args.glb) if p)}")

@@ -13,12 +13,13 @@ from pathlib import Path
 from types import SimpleNamespace
 
 import jax
+import matplotlib.image
 import numpy as np
 import pytest
 import trimesh
 
 import motojax as mj
-from motojax import _cache, cli
+from motojax import _cache, cli, viz
 
 REPO = Path(__file__).resolve().parents[1]
 
@@ -108,9 +109,22 @@ def test_solve_reads_the_demo_scene(demo_run, tmp_path, stretch):
     assert traj.shape == (mj.SolverConfig().trajectory_steps + 1, stretch.dof)
     np.testing.assert_allclose(traj[0], start, atol=1e-5)
     assert set(data["terms"]) >= {"keypoint", "collision", "smoothness", "margin"}
-    assert png.stat().st_size > 10_000
+    _assert_two_views(png, stretch, np.load(folder / cli.DEMO_SCENE_FILE), demo_result)
     reloaded = trimesh.load(glb)
     assert any(name.startswith("robot_") for name in reloaded.geometry)
+
+
+def _assert_two_views(png, robot, scene, result):
+    """The --plot PNG is the top-down and side views side by side: the size of
+    ``viz.plot_docking``'s figure (not the top-down view's), something drawn in each half."""
+    image = matplotlib.image.imread(png)
+    fig = viz.plot_docking(robot, scene, result)
+    width, height = fig.get_size_inches() * fig.dpi
+    assert image.shape[:2] == (round(height), round(width))
+    assert len([ax for ax in fig.axes if ax.get_label() != "<colorbar>"]) == 2
+    drawn = image[..., :3].min(axis=-1) < 0.9
+    half = image.shape[1] // 2
+    assert drawn[:, :half].mean() > 0.02 and drawn[:, half:].mean() > 0.02
 
 
 def test_unreachable_target_exits_1(demo_run, tmp_path):

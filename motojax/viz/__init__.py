@@ -7,7 +7,9 @@ function returns its ``Figure`` and also saves it when ``path`` is given; in a n
 returned figure displays itself. Only :func:`docking_heatmap` runs the solver's compiled
 objective (``motojax.evaluate``) once.
 
-    fig = viz.plot_topdown(robot, scene, result, path="docking.png")
+    fig = viz.plot_topdown(robot, scene, result, path="docking.png")   # path with its time
+    fig = viz.plot_side(robot, result, scene, along_path=4)            # arm at 4 waypoints
+    fig = viz.plot_docking(robot, scene, result, path="both.png")      # the two side by side
     fig, heat = viz.docking_heatmap(robot, scene, problem)   # heat.cost: (ny, nx)
     viz.export_glb(robot, procedural_scene, result.q, "docking.glb")
 """
@@ -15,7 +17,7 @@ objective (``motojax.evaluate``) once.
 from motojax.viz._common import MAX_PLOT_POINTS, Pose, robot_pose
 from motojax.viz.export import export_glb
 from motojax.viz.heatmap import HeatMap, docking_heatmap, heatmap_values
-from motojax.viz.plots import plot_side, plot_topdown
+from motojax.viz.plots import plot_docking, plot_side, plot_topdown
 
 __all__ = [
     "MAX_PLOT_POINTS",
@@ -24,6 +26,7 @@ __all__ = [
     "docking_heatmap",
     "export_glb",
     "heatmap_values",
+    "plot_docking",
     "plot_side",
     "plot_topdown",
     "robot_pose",

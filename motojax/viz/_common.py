@@ -27,12 +27,6 @@ _DPI = 120
 _PAD = 0.8  # metres of scene shown around the robot, target and trajectory
 
 
-_MAX_ARROWS = 12
-
-
-_ARROW_SPACING = 0.25  # metres of base path between heading arrows (closer ones pile up)
-
-
 _LINK_COLOURS = (
     "tab:purple",
     "tab:green",
@@ -169,46 +163,6 @@ def _draw_robot(ax, pose: Pose, arm: int, colour: str, label: str, dashed: bool 
     kp = pose.keypoints[arm]
     ax.plot(*zip(pose.base[:2], kp[:2], strict=True), style, color=colour, lw=2, label=label)
     ax.plot(*kp[:2], "o", color=colour, ms=5)
-
-
-def _draw_trajectory(ax, trajectory: np.ndarray, dock_colour: str) -> None:
-    """Base path (x, y) with heading (yaw) arrows along it, at most ``_MAX_ARROWS`` and at least
-    ``_ARROW_SPACING`` apart, and one arrow at the docking pose."""
-    ax.plot(trajectory[:, 0], trajectory[:, 1], ".-", color="0.2", lw=1, ms=3, label="base path")
-    along = _arrow_waypoints(trajectory[:, :2])
-    for t, colour, label in (
-        (trajectory[along], "0.2", "base heading (yaw)"),
-        (trajectory[-1:], dock_colour, "docking heading (yaw)"),
-    ):
-        if len(t):
-            ax.quiver(
-                t[:, 0],
-                t[:, 1],
-                np.cos(t[:, 2]),
-                np.sin(t[:, 2]),
-                color=colour,
-                angles="xy",
-                scale_units="xy",
-                scale=4.0,
-                width=0.005,
-                zorder=4,
-                label=label,
-            )
-
-
-def _arrow_waypoints(xy: np.ndarray) -> np.ndarray:
-    """Indices of the waypoints ``xy`` (T+1, 2) that get a heading arrow: the first, then each
-    one at least ``_ARROW_SPACING`` (and 1/_MAX_ARROWS of the path) past the previous arrow and
-    as far from the last waypoint, which gets its own arrow."""
-    length = float(np.sum(np.linalg.norm(np.diff(xy, axis=0), axis=1)))
-    spacing = max(_ARROW_SPACING, length / _MAX_ARROWS)
-    picked = []
-    for i in range(len(xy) - 1):
-        if np.linalg.norm(xy[i] - xy[-1]) < spacing:
-            continue
-        if not picked or np.linalg.norm(xy[i] - xy[picked[-1]]) >= spacing:
-            picked.append(i)
-    return np.asarray(picked, dtype=int)
 
 
 def _draw_scene(fig, ax, scene: Any, lo: np.ndarray, hi: np.ndarray) -> None:
