@@ -147,7 +147,8 @@ class SolverConfig:
     repair_steps: a descent on the criteria themselves (clearance, reach, radius) that replaces
         an infeasible answer when it finds a feasible one nearby (0 = off).
     trajectory_steps (T), max_base_step (m, rad), max_joint_step (rad or m),
-        waypoint_proposals: Algorithm 1.
+        waypoint_proposals: Algorithm 1, T waypoints each at most one step from the last, each
+        searched with waypoint_proposals proposals per round (``motojax.solver.trajectory``).
     max_base_speed (m/s), max_base_accel (m/s^2), max_yaw_rate (rad/s), max_joint_speed (rad/s
         or m/s): the limits ``result.trajectory_time`` keeps between consecutive waypoints.
     alternatives: up to this many other feasible docking poses, each at least
@@ -247,12 +248,15 @@ class DockingResult:
     arm_name: the arm that touches TK.  keypoint: (3,) its keypoint at ``q``.
     reach_error: ||TK - AK|| (m).  clearance: minimum scene distance over the robot's dense
     verification points (m).  radius: horizontal keypoint-to-base distance (m).
-    feasible: reach_error <= reach_tol, clearance >= eps0, r_min <= radius <= r_max and the
-    base footprint inside the allowed region.  reason: which criterion failed and by how much
+    feasible: reach_error <= reach_tol, clearance >= min_clearance, r_min <= radius <= r_max,
+    the base footprint inside the allowed region, joints in range, and a way for the base from
+    the start to the docking pose on the floor.  reason: which criterion failed and by how much
     ("" when feasible).  report: every criterion with its value, threshold and margin.
     alternatives: other feasible docking poses (DockingResults), far apart in base position.
     terms: each cost term at ``q``.  cost: their sum.
-    trajectory: (T+1, dof) from the start to ``q``.  trajectory_time: (T+1,) seconds at which
+    trajectory: (T+1, dof) from the start to ``q`` (Algorithm 1; the arm drives at the robot's
+    ``tuck`` keyframe, else at the start's pose, and unfolds over the last steps); where it
+    fails, ``stats["trajectory_note"]`` says how.  trajectory_time: (T+1,) seconds at which
     each waypoint is reached within the config's speed and acceleration limits.  stats:
     evaluations, steps, seconds, compile_seconds.
     """

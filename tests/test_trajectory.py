@@ -138,12 +138,28 @@ def test_wavefront_matches_dijkstra(seed):
     cost[rng.uniform(size=cost.shape) < 0.25] = path.UNREACHED
     goal = np.array([11, 15])
     cost[tuple(goal)] = 1.0
-    got = np.asarray(path.wavefront(jnp.asarray(cost), jnp.asarray(goal)))
+    got, length = (np.asarray(a) for a in path.wavefront(jnp.asarray(cost), jnp.asarray(goal)))
     want = dijkstra(_grid_graph(cost).tocsr(), indices=goal[0] * 31 + goal[1]).reshape(23, 31)
     reached = np.isfinite(want)
     assert 0.3 < reached.mean() < 1.0  # some cells are cut off
     np.testing.assert_allclose(got[reached], want[reached], rtol=1e-5)
     assert np.all(got[~reached] == path.UNREACHED)
+    # the cheapest way's length: at least the straight distance, at most its cost / cheapest cell
+    ij = np.stack(np.meshgrid(np.arange(23), np.arange(31), indexing="ij"), -1)
+    straight = np.linalg.norm(ij - goal, axis=-1)
+    assert np.all(length[reached] >= straight[reached] - 1e-4)
+    assert np.all(length[reached] <= got[reached] / cost.min() + 1e-3)
+    assert np.any(length[reached] > straight[reached] + 1.0)  # some ways go around
+
+
+def test_on_a_uniform_floor_the_way_is_the_octile_distance():
+    cost = np.ones((15, 20), np.float32)
+    goal = np.array([4, 13])
+    togo, length = (np.asarray(a) for a in path.wavefront(jnp.asarray(cost), jnp.asarray(goal)))
+    d = np.abs(np.stack(np.meshgrid(np.arange(15), np.arange(20), indexing="ij"), -1) - goal)
+    octile = d.max(-1) - d.min(-1) + np.sqrt(2) * d.min(-1)
+    np.testing.assert_allclose(togo, octile, rtol=1e-5)
+    np.testing.assert_allclose(length, octile, rtol=1e-5)
 
 
 def test_distance_transform_matches_scipy():

@@ -30,6 +30,7 @@ class Floor(NamedTuple):
     """The navigation function of one problem."""
 
     togo: jax.Array  # (nx, ny) cost of the cheapest way from each cell to the goal
+    length: jax.Array  # (nx, ny) length (m) of that way
     origin: jax.Array  # (2,) xy of cell (0, 0)'s centre
     cell: jax.Array  # () cell size (m)
     found: jax.Array  # () whether the start's cell was reached
@@ -80,36 +81,41 @@ def cell_costs(column, r_in, r_drive, min_clearance, cell) -> jax.Array:
     return jnp.where(column < r_in, UNREACHED, cell * (1.0 + extra))
 
 
-def wavefront(cost: jax.Array, goal: jax.Array) -> jax.Array:
+def wavefront(cost: jax.Array, goal: jax.Array) -> tuple[jax.Array, jax.Array]:
     """(nx, ny) cost of the cheapest 8-connected way from each cell to the cell ``goal`` (2,)
     (int), an edge costing its length in cells times the mean of its two cells' costs (none
-    into or out of a blocked cell); ``UNREACHED`` where none exists. Relaxation sweeps until nothing changes (a bound of one
-    sweep per cell keeps the loop finite)."""
+    into or out of a blocked cell), ``UNREACHED`` where none exists; and (nx, ny) the length of
+    that way in cells. Relaxation sweeps until nothing changes (a bound of one sweep per cell
+    keeps the loop finite)."""
     nx, ny = cost.shape
     togo = jnp.full((nx, ny), UNREACHED, cost.dtype).at[goal[0], goal[1]].set(0.0)
     padded_cost = jnp.pad(cost, 1, constant_values=UNREACHED)
 
-    def sweep(g, _):
-        padded = jnp.pad(g, 1, constant_values=UNREACHED)
-        best = g
+    def sweep(state, _):
+        g, length = state
+        padded, padded_length = jnp.pad(g, 1, constant_values=UNREACHED), jnp.pad(length, 1)
         for i, j in _NEIGHBOURS:
             window = (slice(1 + i, 1 + i + nx), slice(1 + j, 1 + j + ny))
             other = padded_cost[window]
             edge = np.hypot(i, j) * 0.5 * (cost + other)
             edge = jnp.where(jnp.maximum(cost, other) >= UNREACHED, UNREACHED, edge)
-            best = jnp.minimum(best, padded[window] + edge)
-        return jnp.minimum(best, UNREACHED), None
+            via = jnp.minimum(padded[window] + edge, UNREACHED)
+            better = via < g
+            g = jnp.where(better, via, g)
+            length = jnp.where(better, padded_length[window] + np.hypot(i, j), length)
+        return (g, length), None
 
     def body(state):
-        g, _, n = state
-        new, _ = jax.lax.scan(sweep, g, None, length=SWEEPS_PER_CHECK)
-        return new, jnp.any(new < g), n + SWEEPS_PER_CHECK
+        g, length, _, n = state
+        (new, length), _ = jax.lax.scan(sweep, (g, length), None, length=SWEEPS_PER_CHECK)
+        return new, length, jnp.any(new < g), n + SWEEPS_PER_CHECK
 
     def more(state):
-        return state[1] & (state[2] < nx * ny)
+        return state[2] & (state[3] < nx * ny)
 
-    togo, _, _ = jax.lax.while_loop(more, body, (togo, jnp.bool_(True), jnp.int32(0)))
-    return togo
+    init = (togo, jnp.zeros_like(togo), jnp.bool_(True), jnp.int32(0))
+    togo, length, _, _ = jax.lax.while_loop(more, body, init)
+    return togo, length
 
 
 def plan(fld: field_lib.Field, start_xy, goal_xy, r_in, r_drive, min_clearance) -> Floor:
@@ -123,30 +129,30 @@ def plan(fld: field_lib.Field, start_xy, goal_xy, r_in, r_drive, min_clearance) 
     cost = cell_costs(column, r_in, r_drive, min_clearance, cell)
     s, g = (_cell_of(xy, origin, cell, shape) for xy in (start_xy, goal_xy))
     cost = cost.at[s[0], s[1]].set(cell).at[g[0], g[1]].set(cell)
-    togo = wavefront(cost, g)
+    togo, length = wavefront(cost, g)
     reached = togo < 0.5 * UNREACHED
     ij = jnp.stack(jnp.meshgrid(*(jnp.arange(n) for n in togo.shape), indexing="ij"), -1)
     centres = origin + cell * ij
     gap = jnp.where(reached, jnp.sum((centres - start_xy) ** 2, axis=-1), jnp.inf)
     nearest = jnp.unravel_index(jnp.argmin(gap), togo.shape)
-    return Floor(togo, origin, cell, reached[s[0], s[1]], centres[nearest])
+    return Floor(togo, length * cell, origin, cell, reached[s[0], s[1]], centres[nearest])
 
 
-def togo_at(floor: Floor, xy) -> jax.Array:
-    """(...) the navigation function at points ``xy`` (..., 2), bilinear between cell centres;
-    outside the grid, its value at the nearest point of the grid plus the distance to it."""
-    n = jnp.asarray(floor.togo.shape, xy.dtype)
+def at(floor: Floor, grid: jax.Array, xy) -> jax.Array:
+    """(...) ``grid`` (nx, ny) (``floor.togo`` or ``floor.length``) at points ``xy`` (..., 2),
+    bilinear between cell centres; outside the grid, its value at the nearest point of the grid
+    plus the distance to it."""
+    n = jnp.asarray(grid.shape, xy.dtype)
     u = (xy - floor.origin) / floor.cell
     inside = jnp.clip(u, 0.0, n - 1.0)
     i0 = jnp.clip(jnp.floor(inside), 0.0, n - 2.0)
     f = inside - i0
     i0 = i0.astype(jnp.int32)
-    t = floor.togo
     v = 0.0
     for a in (0, 1):
         for b in (0, 1):
             w = (f[..., 0] if a else 1 - f[..., 0]) * (f[..., 1] if b else 1 - f[..., 1])
-            v = v + w * t[i0[..., 0] + a, i0[..., 1] + b]
+            v = v + w * grid[i0[..., 0] + a, i0[..., 1] + b]
     return v + floor.cell * jnp.linalg.norm(u - inside, axis=-1)
 
 

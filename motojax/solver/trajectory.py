@@ -92,7 +92,7 @@ def trajectory(robot: Robot, static: Static, key, fld, p: Inputs, goal):
     def references(prev):
         """Where the arm should be next and how much the docking terms count: the arm unfolds
         once the base's remaining steps along the way come down to the arm's."""
-        left = path.togo_at(floor, prev[:2]) / base_step
+        left = path.at(floor, floor.length, prev[:2]) / base_step
         unfold = jnp.clip(1.0 - (left - 1.0) / jnp.maximum(arm_span, 1.0), 0.0, 1.0)
         return p.tuck + unfold * (goal[3:] - p.tuck), unfold
 
@@ -103,7 +103,7 @@ def trajectory(robot: Robot, static: Static, key, fld, p: Inputs, goal):
         def score(cand):
             total, terms = score_fn(cand, ctx)
             docking = terms["keypoint"] + terms["margin"]
-            togo = path.togo_at(floor, cand[:, :2]) / base_step
+            togo = path.at(floor, floor.togo, cand[:, :2]) / base_step
             yaw = jnp.abs(costs.wrap_angle(goal[2] - cand[:, 2])) / p.step[2]
             arm = jnp.sum(jnp.abs(cand[:, 3:] - arm_ref) / p.step[3:], axis=-1)
             return total - (1.0 - unfold) * docking + w.keypoint * 0.1 * (togo + yaw + arm)
