@@ -84,8 +84,12 @@ def test_the_base_drives_around_a_wall_within_every_limit(stretch, around_wall):
     judge = reference.Judge(stretch, points, TARGET, contact_radius=CONFIG.contact_radius)
     clear = np.array([judge(q)["clearance"] for q in traj])
     assert clear.min() >= CONFIG.min_clearance - (VOXEL / 2 + 0.002), clear.round(3)
-    # the arm drives at the start's pose (Stretch has no tuck keyframe) and unfolds near the end
-    far = np.linalg.norm(traj[:, :2] - res.base[:2], axis=1) > 0.6
+    # the arm drives at the start's pose (Stretch has no tuck keyframe) while the base has more
+    # steps left along its way than the arm needs to unfold
+    arm_steps = np.abs(res.q[3:] - start[3:]).max() / CONFIG.max_joint_step
+    driven = np.linalg.norm(np.diff(traj[:, :2], axis=0), axis=1)
+    left = np.concatenate([np.cumsum(driven[::-1])[::-1], [0.0]])
+    far = left > (arm_steps + 2) * CONFIG.max_base_step
     assert far.sum() >= 5
     assert np.abs(traj[far, 3:] - start[3:]).max() < 0.1
 
@@ -165,8 +169,14 @@ def test_on_a_uniform_floor_the_way_is_the_octile_distance():
 def test_distance_transform_matches_scipy():
     rng = np.random.default_rng(0)
     occupied = rng.uniform(size=(37, 29)) < 0.03
-    got = np.asarray(path.distance_transform(jnp.asarray(occupied)))
-    np.testing.assert_allclose(got, ndimage.distance_transform_edt(~occupied), atol=1e-5)
+    want = ndimage.distance_transform_edt(~occupied)
+    got = np.asarray(path.distance_transform(jnp.asarray(occupied), 40))
+    np.testing.assert_allclose(got, want, atol=1e-5)  # the reach covers the grid: exact
+    got = np.asarray(path.distance_transform(jnp.asarray(occupied), 4))
+    near = want <= 4
+    assert 0.3 < near.mean() < 0.95
+    np.testing.assert_allclose(got[near], want[near], atol=1e-5)  # exact within the reach
+    assert np.all(got[~near] > 4)
 
 
 def test_inscribed_radius_of_outlines():

@@ -1,10 +1,12 @@
 """The base's way to the docking pose: a navigation function on the floor (Algorithm 1's seed).
 
-The floor under the field window is a grid (the annealer's coarse cells, 4-5 cm). Each cell's
-clearance is the distance from the vertical column above it to the scene, over the robot's
-height. A cell where even the disc inscribed in the base's footprint would touch the scene is
-blocked; elsewhere a cell costs more the closer the scene comes to the disc that holds the
-driving robot at any yaw. A wavefront from the docking pose's cell then gives every cell the
+The floor under the field window is a grid of about ``FLOOR_CELL`` (every few voxels of the
+field, whose distances stay exact there). Each cell's clearance is the distance from the
+vertical column above it to the scene, over the robot's height. A cell where even the disc
+inscribed in the base's footprint would touch the scene, wherever in the cell the base
+stands, is blocked (so "no way" is never said of a gap the base might pass); elsewhere a
+cell costs more the closer the scene comes to the disc that holds the driving robot at any
+yaw. A wavefront from the docking pose's cell then gives every cell the
 cost of its cheapest 8-connected way to the goal (``togo``, cost-weighted metres): waypoints
 that descend it go around obstacles, and a start the wavefront never reached has no path.
 """
@@ -20,7 +22,9 @@ import numpy as np
 from motojax.kernels import field as field_lib
 
 UNREACHED = 1e6  # togo of cells the wavefront did not reach (finite, so that it interpolates)
+BLOCKED_COST = 10.0  # how much dearer a blocked cell is where nothing may be blocked
 NEAR_COST = 20.0  # extra cost per metre of a cell where the scene touches the driving disc
+FLOOR_CELL = 0.08  # m, the floor grid's cell: the guide needs far less than a voxel
 SWEEPS_PER_CHECK = 8  # relaxation sweeps between two convergence checks
 
 _NEIGHBOURS = tuple((i, j) for i in (-1, 0, 1) for j in (-1, 0, 1) if (i, j) != (0, 0))
@@ -51,34 +55,65 @@ def inscribed_radius(footprint: np.ndarray) -> float:
     return float(dist.min()) if inside else 0.0
 
 
-def column_clearance(fld: field_lib.Field) -> jax.Array:
+def column_clearance(fld: field_lib.Field, cells: int) -> jax.Array:
     """(nx, ny) distance from each floor cell's vertical column to the scene: the minimum over
     the field's heights (which span the robot's), and beyond the field's truncation, the
-    distance to the nearest cell holding scene points (an exact transform on the grid: the
-    driving robot reaches farther than the truncation)."""
+    distance to the nearest cell holding scene points up to ``cells`` cells away (static): the
+    driving robot reaches farther than the truncation."""
     column = jnp.min(fld.values, axis=-1)
-    beyond = distance_transform(column < 0.5 * fld.voxel_size) * fld.voxel_size
+    beyond = distance_transform(column < 0.5 * fld.voxel_size, cells) * fld.voxel_size
     return jnp.where(column < fld.far - 1e-4, column, jnp.maximum(column, beyond))
 
 
-def distance_transform(occupied: jax.Array) -> jax.Array:
+def distance_transform(occupied: jax.Array, reach: int) -> jax.Array:
     """(nx, ny) Euclidean distance (in cells) from each cell to the nearest ``occupied`` one
-    (inf when none is): the minimum over rows, then over columns, of squared offsets."""
+    when that is at most ``reach`` cells away along each axis, else ``reach + 1``: the minimum
+    of squared offsets along y, then along x, over shifted copies."""
     nx, ny = occupied.shape
-    big = jnp.asarray(jnp.inf, jnp.float32)
-    along_y = (jnp.arange(ny)[:, None] - jnp.arange(ny)[None, :]) ** 2  # (y, y')
-    cols = jnp.min(jnp.where(occupied[:, None, :], along_y[None], big), axis=-1)  # (x, y)
-    along_x = (jnp.arange(nx)[:, None] - jnp.arange(nx)[None, :]) ** 2  # (x, x')
-    return jnp.sqrt(jnp.min(along_x[:, :, None] + cols[None, :, :], axis=1))
+    cap = jnp.float32((reach + 1) ** 2)
+    shifts = jnp.arange(-reach, reach + 1)
+    padded = jnp.pad(occupied, reach)
+
+    def along_y(d, k):
+        hit = jax.lax.dynamic_slice(padded, (reach, reach + k), (nx, ny))
+        return jnp.where(hit, jnp.minimum(d, (k * k).astype(d.dtype)), d), None
+
+    rows, _ = jax.lax.scan(along_y, jnp.full((nx, ny), cap), shifts)
+    padded_rows = jnp.pad(rows, reach, constant_values=cap)
+
+    def along_x(d, k):
+        other = jax.lax.dynamic_slice(padded_rows, (reach + k, reach), (nx, ny))
+        return jnp.minimum(d, other + (k * k).astype(d.dtype)), None
+
+    both, _ = jax.lax.scan(along_x, rows, shifts)
+    return jnp.sqrt(jnp.minimum(both, cap))
 
 
-def cell_costs(column, r_in, r_drive, min_clearance, cell) -> jax.Array:
-    """(nx, ny) cost of crossing each cell (m): its size, plus ``NEAR_COST`` per metre by which
-    the scene comes inside the driving disc ``r_drive`` + ``min_clearance``; ``UNREACHED`` where
-    the scene is inside the base's inscribed disc ``r_in``."""
+def floor_factor(voxel_size: float) -> int:
+    """Voxels per floor cell: the floor grid's cell is about ``FLOOR_CELL``."""
+    return max(1, round(FLOOR_CELL / voxel_size))
+
+
+def crowding(column, r_in, r_drive, min_clearance) -> jax.Array:
+    """(nx, ny) in [0, 1]: how far the scene comes into the disc that holds the driving robot
+    at any yaw (``r_drive`` + ``min_clearance``), from 0 (it stays out: the robot may turn
+    there) to 1 (it reaches the base's inscribed disc ``r_in``)."""
     near = jnp.maximum(r_drive + min_clearance - r_in, 1e-3)
-    extra = NEAR_COST * jax.nn.relu(r_drive + min_clearance - column) / near
-    return jnp.where(column < r_in, UNREACHED, cell * (1.0 + extra))
+    return jnp.clip((r_drive + min_clearance - column) / near, 0.0, 1.0)
+
+
+def cell_costs(column, crowded, r_in, cell, start_column) -> jax.Array:
+    """(nx, ny) cost of crossing each cell (m): its size, plus ``NEAR_COST`` per metre times its
+    ``crowding``; ``UNREACHED`` where the scene is inside the base's inscribed disc ``r_in``
+    wherever the base stands in the cell (the column clearance, sampled at the cell's centre
+    and every ``cell`` in height, is within half the cell's diagonal plus half a cell of every
+    point of it: distances are 1-Lipschitz). A start whose own cell would be blocked
+    (``start_column``; a synthetic start amid the scene's points) blocks nothing: such cells
+    cost ``BLOCKED_COST`` times more instead, and nothing is said of whether a way exists."""
+    cost = cell * (1.0 + NEAR_COST * crowded)
+    limit = r_in - cell * (0.5 * np.sqrt(2.0) + 0.5)
+    blocked = jnp.where(start_column < limit, BLOCKED_COST * cost, UNREACHED)
+    return jnp.where(column < limit, blocked, cost)
 
 
 def wavefront(cost: jax.Array, goal: jax.Array) -> tuple[jax.Array, jax.Array]:
@@ -118,16 +153,19 @@ def wavefront(cost: jax.Array, goal: jax.Array) -> tuple[jax.Array, jax.Array]:
     return togo, length
 
 
-def plan(fld: field_lib.Field, start_xy, goal_xy, r_in, r_drive, min_clearance) -> Floor:
-    """The navigation function to ``goal_xy`` on the floor of ``fld`` (a coarse field serves),
+def plan(fld, start_xy, goal_xy, r_in, r_drive, min_clearance, reach: int) -> Floor:
+    """The navigation function to ``goal_xy`` on the floor of ``fld`` (every ``floor_factor``-th
+    voxel of the field),
     for a base whose footprint holds the disc ``r_in`` and whose driving pose fits in
-    ``r_drive``. The start's and the goal's cells are never blocked: the robot stands there."""
+    ``r_drive`` (at most ``reach`` cells, static). The start's and the goal's cells are never
+    blocked: the robot stands there."""
     cell = fld.voxel_size
     origin = fld.origin[:2]
     shape = jnp.asarray(fld.values.shape[:2])
-    column = column_clearance(fld)
-    cost = cell_costs(column, r_in, r_drive, min_clearance, cell)
+    column = column_clearance(fld, reach)
     s, g = (_cell_of(xy, origin, cell, shape) for xy in (start_xy, goal_xy))
+    crowded = crowding(column, r_in, r_drive, min_clearance)
+    cost = cell_costs(column, crowded, r_in, cell, column[s[0], s[1]])
     cost = cost.at[s[0], s[1]].set(cell).at[g[0], g[1]].set(cell)
     togo, length = wavefront(cost, g)
     reached = togo < 0.5 * UNREACHED

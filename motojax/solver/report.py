@@ -24,6 +24,11 @@ def result(robot, config: SolverConfig, out: Answer, i: int, arm: int, target, s
     note = ""
     if not bool(pick.path_found):
         note = res.report["path"]["why"]
+    elif pick.waypoint_clearance[0] < config.min_clearance:
+        note = (
+            f"the start has clearance {pick.waypoint_clearance[0] * 100:.1f} cm < min_clearance "
+            f"{config.min_clearance * 100:.1f} cm: it stands amid the scene's points"
+        )
     elif not bool(pick.reached):
         note = f"trajectory did not reach the docking pose in {config.trajectory_steps} steps"
     elif clear_wp.size and clear_wp.min() < config.min_clearance:

@@ -26,6 +26,7 @@ from motojax.robot import Robot
 from motojax.solver import path
 from motojax.solver.inputs import Inputs, Static
 from motojax.solver.objective import (
+    clearances,
     coarse,
     context,
     objective,
@@ -39,6 +40,7 @@ DENSE_WAYPOINTS = 8
 ROUNDS = (0.5, 0.2, 0.05)
 # Headings of the deterministic base proposals: one step along each, descending the way.
 HEADINGS = 16
+CHECK_MARGIN = 0.005  # m over min_clearance the check points must show (they lie apart)
 STAY = 1e8  # rank of staying put among the checked proposals: after every clear move
 TEMPERATURE = 0.1  # of the first round, in units of one step of progress; x0.3 per round
 
@@ -68,20 +70,23 @@ def driving_radius(robot: Robot, arm) -> jax.Array:
 
 
 @jax.named_scope("trajectory")
-def trajectory(robot: Robot, static: Static, key, fld, p: Inputs, goal):
-    """Waypoints from ``p.start`` to the docking pose ``goal`` (dof,), Algorithm 1.
+def trajectory(robot: Robot, static: Static, key, fld, p: Inputs, goal, goal_clearance):
+    """Waypoints from ``p.start`` to the docking pose ``goal`` (dof,), whose verdict clearance
+    is ``goal_clearance``, Algorithm 1.
 
     Returns a ``Drive``."""
     w = p.params.weights
     score_fn = objective(static, p.params)
     r_in = path.inscribed_radius(np.asarray(static.footprint))
+    factor = path.floor_factor(static.voxel)
     floor = path.plan(
-        coarse(fld, static.coarsen),
+        coarse(fld, factor),
         p.start[:2],
         goal[:2],
         r_in,
         driving_radius(robot, p.tuck),
         p.min_clearance,
+        reach=int(np.ceil((robot.extent[0] + 0.05) / (static.voxel * factor))),
     )
     base_step = jnp.min(p.step[:2])
     arm_span = jnp.max(jnp.abs(goal[3:] - p.tuck) / p.step[3:], initial=0.0)
@@ -91,12 +96,15 @@ def trajectory(robot: Robot, static: Static, key, fld, p: Inputs, goal):
 
     def references(prev):
         """Where the arm should be next and how much the docking terms count: the arm unfolds
-        once the base's remaining steps along the way come down to the arm's."""
-        left = path.at(floor, floor.length, prev[:2]) / base_step
+        once the base's remaining steps (along the way, and turning) come down to the arm's."""
+        turn = jnp.abs(costs.wrap_angle(goal[2] - prev[2])) / p.step[2]
+        left = jnp.maximum(path.at(floor, floor.length, prev[:2]) / base_step, turn)
         unfold = jnp.clip(1.0 - (left - 1.0) / jnp.maximum(arm_span, 1.0), 0.0, 1.0)
         return p.tuck + unfold * (goal[3:] - p.tuck), unfold
 
-    def advance(prev, k):
+    def search(prev, prev_clear, stalled, k):
+        """The next waypoint after ``prev`` and its verdict clearance; after ``stalled`` waypoints
+        that stayed put, the proposals spread wider (up to the whole step box)."""
         arm_ref, unfold = references(prev)
         ctx = context(robot, fld, p, start=prev)
 
@@ -125,7 +133,7 @@ def trajectory(robot: Robot, static: Static, key, fld, p: Inputs, goal):
             spread, temp, kr, first = xs
             k_prop, k_accept = jax.random.split(kr)
             noise = jax.random.normal(k_prop, (n, prev.shape[0]), prev.dtype)
-            cand = inside(centre + spread * noise * p.step)
+            cand = inside(centre + jnp.minimum(spread * (1.0 + stalled), 1.0) * noise * p.step)
             cand = jnp.where(first, cand.at[: len(fixed)].set(fixed), cand)
             f = score(cand)
             b = jnp.argmin(f)
@@ -145,29 +153,44 @@ def trajectory(robot: Robot, static: Static, key, fld, p: Inputs, goal):
         )
         xs = (jnp.asarray(ROUNDS, prev.dtype), temps, keys, jnp.arange(len(ROUNDS)) == 0)
         (_, _, elite, elite_f), _ = jax.lax.scan(round_, init, xs)
-        # The best few get the clearance check and the best clear one is taken; staying put
-        # takes the last place, taken only when no move is clear; else the least in collision.
+        # The best few get the check points' clearance (with a margin for their spacing);
+        # staying put takes the last place, ranked after every clear move. The pick then gets
+        # the verdict's clearance: a pick the verdict finds too close is not taken while
+        # staying put is clear.
         elite, elite_f = elite.at[-1].set(prev), elite_f.at[-1].set(STAY)
-        clear = jnp.min(verdict_clearances(robot, static, fld, p, elite), axis=-1)
-        short = p.min_clearance - clear
-        best = elite[jnp.argmin(jnp.where(short <= 0, elite_f, 2 * STAY + short))]
+        short = p.min_clearance + CHECK_MARGIN - jnp.min(clearances(robot, fld, p, elite), -1)
+        pick = elite[jnp.argmin(jnp.where(short <= 0, elite_f, 2 * STAY + short))]
+        pick_clear = jnp.min(verdict_clearances(robot, static, fld, p, pick))
+        stay = (pick_clear < p.min_clearance) & (prev_clear >= p.min_clearance)
+        return jnp.where(stay, prev, pick), jnp.where(stay, prev_clear, pick_clear)
+
+    def advance(carry, k):
+        prev, prev_clear, stalled, searched = carry
         to_goal = delta(prev, goal)
         arrived = jnp.all(jnp.abs(to_goal) <= p.step)
-        nxt = jnp.where(arrived, prev + to_goal, best)
-        return nxt, nxt
+        # a real branch when one problem runs alone (a CPU pass): once there, no search runs
+        nxt, clear = jax.lax.cond(
+            arrived,
+            lambda: (prev + to_goal, goal_clearance.astype(prev_clear.dtype)),
+            lambda: search(prev, prev_clear, stalled, k),
+        )
+        stalled = jnp.where(jnp.all(nxt == prev), stalled + 1.0, 0.0)
+        return (nxt, clear, stalled, searched + ~arrived), (nxt, clear)
 
     keys = jax.random.split(key, static.trajectory_steps)
-    last, waypoints = jax.lax.scan(advance, p.start, keys)
+    start_clear = jnp.min(verdict_clearances(robot, static, fld, p, p.start))
+    init = (p.start, start_clear, jnp.zeros((), p.start.dtype), jnp.int32(0))
+    (last, _, _, searched), (waypoints, clear) = jax.lax.scan(advance, init, keys)
     traj = jnp.concatenate([p.start[None], waypoints], axis=0)
     traj = traj.at[:, 2].set(costs.wrap_angle(traj[:, 2]))
-    xy = robot.verdict_points(traj, static.voxel)[..., :2]
+    xy = robot.check_points(traj)[..., :2]
     low = fld.origin[:2]
     high = low + fld.voxel_size * (jnp.asarray(fld.values.shape[:2]) - 1)
     return Drive(
         waypoints=traj,
-        clearance=jnp.min(verdict_clearances(robot, static, fld, p, traj), axis=-1),
+        clearance=jnp.concatenate([start_clear[None], clear]),
         inside=jnp.all((xy >= low) & (xy <= high), axis=(-2, -1)),
         reached=jnp.all(jnp.abs(delta(last, goal)) <= 1e-5),
-        evaluations=jnp.int32(static.trajectory_steps * len(ROUNDS) * n),
+        evaluations=searched * (len(ROUNDS) * n),
         floor=floor,
     )
