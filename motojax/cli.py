@@ -404,7 +404,7 @@ def demo(
     np.save(folder / DEMO_SCENE_FILE, np.asarray(ps.points, dtype=np.float32))
     extra = {"robot": robot.name, "joint_names": list(robot.joint_names), "scene": DEMO_SCENE}
     _write_json(result, folder / "result.json", {**extra, "target_name": name})
-    _viz().plot_topdown(robot, ps, result, path=folder / "docking.png", config=config)
+    _viz().plot_docking(robot, ps, result, path=folder / "docking.png", config=config)
     return result, table
 
 

@@ -445,7 +445,8 @@ class Robot:
         rng = np.random.default_rng(0)
         q = rng.uniform(self.lower, self.upper, size=(512, self.dof)).astype(np.float32)
         q[:, :3] = 0.0
-        pts = np.asarray(jax.jit(self.check_points)(jnp.asarray(q)))
+        with jax.ensure_compile_time_eval():  # a number, even when first asked inside a trace
+            pts = np.asarray(jax.jit(self.check_points)(jnp.asarray(q)))
         return float(np.linalg.norm(pts[..., :2], axis=-1).max()), float(pts[..., 2].max())
 
     @cached_property
