@@ -10,6 +10,14 @@ results), the summary also gives the solvable fraction and each method's success
 targets go in calls of ``PAD`` (one call for scenes of up to 4 targets, two for 5), padded with
 repeats of the last target (not scored), so every call has one shape and one program.
 
+Each feasible motojax answer is labelled by the path oracle (``benchmarks.paths``: does a
+collision-free drive with the arm tucked from the start to the docking base exist, and can the
+arm unfold there?) and its trajectory judged by the reference (``motojax_trajectory_ok_reference``:
+every waypoint and three configurations between each pair clear, the last waypoint the answer);
+``trajectory_ok_of_path_exists`` (the solver's own check) and
+``trajectory_ok_reference_of_path_exists`` count only problems whose answer is feasible and whose
+oracle finds a path (``path_exists_count`` of them).
+
     python -m benchmarks.docking_suite [--quick] [--out DIR]
 """
 
@@ -25,7 +33,7 @@ import jax
 import numpy as np
 
 import motojax as mj
-from benchmarks import common
+from benchmarks import common, paths, reference
 from motojax import baselines, scenes
 
 SEEDS = tuple(range(7))
@@ -70,6 +78,8 @@ def run_scene(family: str, seed: int, quick: bool, voxel: float, pad: int):
     ps = common.procedural(family, seed)
     scene = common.scene(family, seed, voxel)
     ours, ours_s, compile_s = solve_scene(scene, ps.targets, config, pad, seed)
+    obs, model = paths.obstacles(scene.points), reference.RobotModel(robot)
+    start = robot.home().astype(np.float64)  # the problems' start: home at the origin
     rows = []
     for i, (name, target) in enumerate(zip(ps.target_names, ps.targets, strict=True)):
         naive = baselines.naive_standoff(robot, scene, mj.DockingProblem(target), config, seed=0)
@@ -81,10 +91,11 @@ def run_scene(family: str, seed: int, quick: bool, voxel: float, pad: int):
             "motojax_clear_cm": 100 * r.clearance, "naive_clear_cm": 100 * naive.clearance,
             "motojax_radius": r.radius, "naive_radius": naive.radius,
             "motojax_s": ours_s[i], "naive_s": naive.stats["seconds"],
-            "motojax_trajectory_ok": r.stats["trajectory_ok"],
             "naive_base_clear": naive.stats["base_clear"],
             "motojax_reason": r.reason, "naive_reason": naive.reason,
-        })  # fmt: skip
+        } | paths.label_answer(
+            robot, obs, start, r, target, config, feasible=r.feasible, model=model
+        ))  # fmt: skip
     return rows, compile_s
 
 
@@ -153,6 +164,7 @@ def summarize(problems: list[dict[str, Any]], compile_s: float) -> dict[str, Any
         out[f"failures_{who}"] = dict(kinds)
     labelled = [p for p in problems if p.get("solvable") is not None]
     solvable = [p for p in labelled if p["solvable"]]
+    out |= paths.path_summary(problems, "motojax_success")
     out["labelled"] = len(labelled)
     out["solvable"] = len(solvable) / len(labelled) if labelled else None
     for who in ("motojax", "naive"):
@@ -190,6 +202,7 @@ def main(argv: Sequence[str] | None = None) -> dict[str, Any]:
         "start": "robot home at the origin",
         "success": "result.feasible (reach, clearance >= min_clearance, margin, region)",
         "warm_up": "naive baseline run once untimed; motojax compile reported apart",
+        "paths": "on feasible answers: " + paths.describe(),
     }
     notes = (
         "Per-family rows; every problem is under `problems` in the JSON. motojax seconds per "

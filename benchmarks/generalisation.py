@@ -11,7 +11,14 @@ above it) with other link offsets, mast heights, arm lengths and margins.
 Each problem is solved by ``mj.solve`` at its defaults and by SciPy's dual annealing on the same
 objective (``baselines.scipy_dual_annealing``, maxfun 20,000), both answers judged by the
 independent reference (``benchmarks.reference``), and labelled by the oracle
-(``benchmarks.oracle.label``: 10^5 touch-manifold samples per problem).
+(``benchmarks.oracle.label``: 10^5 touch-manifold samples per problem). Where the reference
+finds the motojax answer feasible, the path oracle (``benchmarks.paths``) labels whether a
+collision-free drive with the arm tucked from the start to its docking base exists and the arm
+can unfold there, and the reference judges its trajectory (``motojax_trajectory_ok_reference``:
+every waypoint and three configurations between each pair clear, the last waypoint the answer);
+``trajectory_ok_of_path_exists`` (the solver's own check) and
+``trajectory_ok_reference_of_path_exists`` count only problems with a feasible answer and a path
+(``path_exists_count`` of them).
 
     python -m benchmarks.generalisation [--quick] [--out DIR] [--limit-seconds S] [--samples N]
 """
@@ -30,7 +37,7 @@ import numpy as np
 from scipy.spatial import cKDTree
 
 import motojax as mj
-from benchmarks import common, oracle
+from benchmarks import common, oracle, paths
 from motojax import baselines
 
 SCENES = 30  # two targets each: 60 problems
@@ -317,9 +324,9 @@ def problems(quick: bool) -> list[dict[str, Any]]:
     ]
 
 
-def solve_problem(robot, scene, sampler, target, start, quick: bool, sizes: dict) -> dict:
+def solve_problem(robot, scene, obs, sampler, target, start, quick: bool, sizes: dict) -> dict:
     config = common.solver_config(quick)
-    judge = oracle.make_judge(robot, scene.points, target, config)
+    judge = oracle.make_judge(robot, obs.cloud, target, config)
     problem = mj.DockingProblem(target, start=start)
     ours = mj.solve(robot, scene, problem, config, seed=0)
     maxfun = QUICK_MAXFUN if quick else MAXFUN
@@ -339,6 +346,9 @@ def solve_problem(robot, scene, sampler, target, start, quick: bool, sizes: dict
         row[f"{who}_clear_cm"] = 100 * v["clearance"]
         row[f"{who}_cost"] = r.cost
         row[f"{who}_evals"] = r.stats.get("evaluations")
+    row |= paths.label_answer(
+        robot, obs, start, ours, target, config, feasible=row["motojax_feasible"], model=judge.model
+    )
     row["speedup"] = theirs.stats["seconds"] / ours.stats["seconds"]
     row["cost_ratio"] = ours.cost / theirs.cost if theirs.cost > 0 else None
     return row
@@ -363,6 +373,7 @@ def summarize(rows: list[dict[str, Any]]) -> dict[str, Any]:
             f"own_verdict_rate_{who}": rate(f"{who}_own_feasible", rows),
             f"seconds_median_{who}": med(f"{who}_seconds"),
         }
+    out |= paths.path_summary(rows, "motojax_feasible")
     out |= {
         "speedup_median": med("speedup"),
         "cost_ratio_median": med("cost_ratio"),
@@ -395,6 +406,7 @@ def main(argv: Sequence[str] | None = None) -> dict[str, Any]:
         sampler = samplers.setdefault(job["variant"], oracle.Sampler(robot))
         sc = make_scene(job["kind"], job["seed"])
         scene = mj.Scene.from_points(sc["points"], voxel_size=voxel, bounds=common.BOUNDS)
+        obs = paths.obstacles(scene.points)
         for k, (name, target) in enumerate(zip(sc["names"], sc["targets"], strict=True)):
             start = start_q(robot, sc["starts"][k])
             row = {
@@ -405,13 +417,13 @@ def main(argv: Sequence[str] | None = None) -> dict[str, Any]:
                 "tk": target,
                 "start": start[:3],
             }
-            row |= solve_problem(robot, scene, sampler, target, start, quick, sizes)
+            row |= solve_problem(robot, scene, obs, sampler, target, start, quick, sizes)
             rows.append(row)
             print(
                 f"[generalisation {j + 1}/{len(jobs)}] {job['kind']} s{job['seed']} {robot.name} "
                 f"{name}: solvable={row['solvable']} motojax={row['motojax_feasible']} "
                 f"({row['motojax_seconds']:.2f} s) scipy={row['scipy_feasible']} "
-                f"({row['scipy_seconds']:.2f} s) {row['oracle_reason']}",
+                f"({row['scipy_seconds']:.2f} s) path={row['path_exists']} {row['oracle_reason']}",
                 file=sys.stderr,
                 flush=True,
             )
@@ -429,6 +441,7 @@ def main(argv: Sequence[str] | None = None) -> dict[str, Any]:
         "scipy_maxfun": QUICK_MAXFUN if quick else MAXFUN,
         "oracle": sizes,
         "judge": "benchmarks.reference, min_clearance 0.02 m",
+        "paths": "on answers the reference finds feasible: " + paths.describe(),
         "seed": 0,
     }
     columns = [
@@ -446,7 +459,11 @@ def main(argv: Sequence[str] | None = None) -> dict[str, Any]:
         "scipy_seconds",
         "speedup",
         "cost_ratio",
+        "path_exists",
+        "motojax_trajectory_ok",
+        "motojax_trajectory_ok_reference",
         "oracle_reason",
+        "path_reason",
     ]
     notes = (
         "feasible: the reference judge's verdict of each answer (own_feasible: the solver's "
