@@ -53,8 +53,8 @@ def stage_functions(robot, static, fld) -> dict[str, Any]:
         fixed, _ = stages.repair(robot, static, fld, p, answer)
         return stages.judge(robot, static, fld, p, answer, fixed, res)[0].q
 
-    def trajectory(k, p, q):  # the goal's clearance only decides the arrival's: any will do
-        return stages.trajectory(robot, static, k, fld, p, q, p.min_clearance).waypoints
+    def trajectory(k, p, q):
+        return stages.trajectory(robot, static, k, fld, p, q).waypoints
 
     def total(k, p):
         return stages.dock_one(robot, static, k, fld, p)

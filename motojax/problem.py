@@ -187,7 +187,7 @@ class SolverConfig:
     min_separation: float = 0.3
     problems_per_pass: int | None = None
     retries: int | None = None
-    trajectory_steps: int = 24
+    trajectory_steps: int = 40
     max_base_step: float = 0.15
     max_joint_step: float = 0.25
     max_base_speed: float = 0.5

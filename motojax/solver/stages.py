@@ -46,7 +46,7 @@ def dock_one(robot: Robot, static: Static, key, fld, p: Inputs) -> Answer:
     answer = verify(robot, static, fld, p, q)
     fixed, repair_evals = repair(robot, static, fld, p, answer)
     answer, chains = judge(robot, static, fld, p, answer, fixed, res)
-    drive = trajectory(robot, static, k_traj, fld, p, answer.q, answer.clearance)
+    drive = trajectory(robot, static, k_traj, fld, p, answer.q)
     found, blocked_at = drive.floor.found, drive.floor.blocked_at
     answer = with_verdict(answer._replace(path_found=found, blocked_at=blocked_at), p)
     return answer._replace(

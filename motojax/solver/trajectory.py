@@ -41,6 +41,7 @@ ROUNDS = (0.5, 0.2, 0.05)
 # Headings of the deterministic base proposals: one step along each, descending the way.
 HEADINGS = 16
 CHECK_MARGIN = 0.005  # m over min_clearance the check points must show (they lie apart)
+STALL_WEIGHT = 10.0  # extra collision weight per waypoint that stayed put (no clear move)
 STAY = 1e8  # rank of staying put among the checked proposals: after every clear move
 TEMPERATURE = 0.1  # of the first round, in units of one step of progress; x0.3 per round
 
@@ -70,9 +71,9 @@ def driving_radius(robot: Robot, arm) -> jax.Array:
 
 
 @jax.named_scope("trajectory")
-def trajectory(robot: Robot, static: Static, key, fld, p: Inputs, goal, goal_clearance):
-    """Waypoints from ``p.start`` to the docking pose ``goal`` (dof,), whose verdict clearance
-    is ``goal_clearance``, Algorithm 1.
+def trajectory(robot: Robot, static: Static, key, fld, p: Inputs, goal):
+    """Waypoints from ``p.start`` to the docking pose ``goal`` (dof,), Algorithm 1; each
+    waypoint's clearance is the verdict's, at it and half way from the one before.
 
     Returns a ``Drive``."""
     w = p.params.weights
@@ -111,10 +112,15 @@ def trajectory(robot: Robot, static: Static, key, fld, p: Inputs, goal, goal_cle
         def score(cand):
             total, terms = score_fn(cand, ctx)
             docking = terms["keypoint"] + terms["margin"]
+            # each waypoint that stayed put weighs the collision term ten times more
+            total = total + STALL_WEIGHT * stalled * terms["collision"]
             togo = path.at(floor, floor.togo, cand[:, :2]) / base_step
             yaw = jnp.abs(costs.wrap_angle(goal[2] - cand[:, 2])) / p.step[2]
             arm = jnp.sum(jnp.abs(cand[:, 3:] - arm_ref) / p.step[3:], axis=-1)
-            return total - (1.0 - unfold) * docking + w.keypoint * 0.1 * (togo + yaw + arm)
+            # the base's and the yaw's steps left count as the larger of the two (turning
+            # where there is room, before the approach), plus a little of each
+            progress = jnp.maximum(togo, yaw) + 0.25 * (togo + yaw) + arm
+            return total - (1.0 - unfold) * docking + w.keypoint * 0.1 * progress
 
         def inside(cand):
             cand = prev + jnp.clip(delta(prev, cand), -p.step, p.step)
@@ -154,28 +160,32 @@ def trajectory(robot: Robot, static: Static, key, fld, p: Inputs, goal, goal_cle
         xs = (jnp.asarray(ROUNDS, prev.dtype), temps, keys, jnp.arange(len(ROUNDS)) == 0)
         (_, _, elite, elite_f), _ = jax.lax.scan(round_, init, xs)
         # The best few get the check points' clearance (with a margin for their spacing);
-        # staying put takes the last place, ranked after every clear move. The pick then gets
-        # the verdict's clearance: a pick the verdict finds too close is not taken while
-        # staying put is clear.
-        elite, elite_f = elite.at[-1].set(prev), elite_f.at[-1].set(STAY)
+        # the goal, when within one step (and not just refused), ranks first and staying put
+        # last among the clear ones. The pick then gets the verdict's clearance, at it and
+        # half way there: a pick the verdict finds too close is not taken while staying put
+        # is clear.
+        to_goal = delta(prev, goal)
+        reach = jnp.all(jnp.abs(to_goal) <= p.step) & (stalled == 0)
+        elite = elite.at[-2].set(jnp.where(reach, prev + to_goal, elite[-2])).at[-1].set(prev)
+        elite_f = elite_f.at[-2].set(jnp.where(reach, -STAY, elite_f[-2])).at[-1].set(STAY)
         short = p.min_clearance + CHECK_MARGIN - jnp.min(clearances(robot, fld, p, elite), -1)
         pick = elite[jnp.argmin(jnp.where(short <= 0, elite_f, 2 * STAY + short))]
-        pick_clear = jnp.min(verdict_clearances(robot, static, fld, p, pick))
+        way = jnp.stack([pick, prev + 0.5 * delta(prev, pick)])
+        pick_clear = jnp.min(verdict_clearances(robot, static, fld, p, way))
         stay = (pick_clear < p.min_clearance) & (prev_clear >= p.min_clearance)
         return jnp.where(stay, prev, pick), jnp.where(stay, prev_clear, pick_clear)
 
     def advance(carry, k):
         prev, prev_clear, stalled, searched = carry
-        to_goal = delta(prev, goal)
-        arrived = jnp.all(jnp.abs(to_goal) <= p.step)
+        there = jnp.all(jnp.abs(delta(prev, goal)) <= 1e-5)
         # a real branch when one problem runs alone (a CPU pass): once there, no search runs
         nxt, clear = jax.lax.cond(
-            arrived,
-            lambda: (prev + to_goal, goal_clearance.astype(prev_clear.dtype)),
+            there,
+            lambda: (goal, prev_clear),
             lambda: search(prev, prev_clear, stalled, k),
         )
         stalled = jnp.where(jnp.all(nxt == prev), stalled + 1.0, 0.0)
-        return (nxt, clear, stalled, searched + ~arrived), (nxt, clear)
+        return (nxt, clear, stalled, searched + ~there), (nxt, clear)
 
     keys = jax.random.split(key, static.trajectory_steps)
     start_clear = jnp.min(verdict_clearances(robot, static, fld, p, p.start))
