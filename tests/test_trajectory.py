@@ -47,7 +47,7 @@ def around_wall(stretch):
     points = np.concatenate([_table(), _box(*WALL, 1.4)])
     scene = mj.Scene.from_points(points, voxel_size=VOXEL)
     start = stretch.home()
-    start[:2] = [0.3, 0.0]
+    start[:2] = [0.0, -0.2]
     res = mj.solve(stretch, scene, mj.DockingProblem(TARGET, start=start), CONFIG)
     return points, start, res
 
@@ -85,11 +85,10 @@ def test_the_base_drives_around_a_wall_within_every_limit(stretch, around_wall):
     clear = np.array([judge(q)["clearance"] for q in traj])
     assert clear.min() >= CONFIG.min_clearance - (VOXEL / 2 + 0.002), clear.round(3)
     # the arm drives at the start's pose (Stretch has no tuck keyframe) while the base has more
-    # steps left along its way than the arm needs to unfold
+    # steps left along its way than the arm needs to unfold (the way is no shorter than the
+    # straight line)
     arm_steps = np.abs(res.q[3:] - start[3:]).max() / CONFIG.max_joint_step
-    driven = np.linalg.norm(np.diff(traj[:, :2], axis=0), axis=1)
-    left = np.concatenate([np.cumsum(driven[::-1])[::-1], [0.0]])
-    far = left > (arm_steps + 2) * CONFIG.max_base_step
+    far = np.linalg.norm(traj[:, :2] - res.base[:2], axis=1) > (arm_steps + 1.5) * 0.15
     assert far.sum() >= 5
     assert np.abs(traj[far, 3:] - start[3:]).max() < 0.1
 
