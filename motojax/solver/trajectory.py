@@ -5,12 +5,15 @@ previous waypoint, and progress along the floor's navigation function (``path``)
 For t = 1..T a waypoint is searched in the box of ``p.step`` around the previous one: a few
 rounds of proposals around a centre that moves by annealing acceptance (a worse round best is
 taken with probability exp(-worse / temperature), the temperature falling each round), the
-proposals narrowing each round (the last is the local refinement); the best few by score get
-the verdict's clearance check. Progress is measured along the navigation function, so the
-base follows the cheapest way around obstacles instead of the straight line. The arm stays
-at its driving pose (the robot's ``tuck`` keyframe, else the start's arm) and unfolds towards
-the docking pose over the last steps, when the base's remaining steps along the way come down
-to the arm's; the keypoint and margin terms weigh in as it unfolds.
+proposals narrowing each round (the last is the local refinement). The best few by score get
+the dense check points' clearance and the pick the verdict's, at it and half way there; when
+no move is clear the robot stays, and the next search spreads wider and weighs collisions more.
+Progress is measured along the navigation function, so the base follows the cheapest way around
+obstacles instead of the straight line, and counts the larger of the base's and the yaw's steps
+left, so that the robot turns where there is room rather than at the goal. The arm stays at its
+driving pose (the robot's ``tuck`` keyframe, else the start's arm) and unfolds towards the
+docking pose once the base's remaining steps come down to the arm's; the keypoint and margin
+terms weigh in as it unfolds.
 """
 
 from __future__ import annotations
@@ -33,8 +36,8 @@ from motojax.solver.objective import (
     verdict_clearances,
 )
 
-# Waypoint proposals per step that get the verdict's clearance check (the rest are ranked by
-# the objective only); see benchmarks/results/stages-cpu.json.
+# Waypoint proposals per step that get the dense check points' clearance (the rest are ranked
+# by the objective only; the verdict judges the one picked).
 DENSE_WAYPOINTS = 8
 # Proposal spread per round, in step boxes: wide, narrower, then the local refinement.
 ROUNDS = (0.5, 0.2, 0.05)
