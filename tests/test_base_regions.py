@@ -62,7 +62,7 @@ def test_report_and_alternatives(stretch):
     config = mj.SolverConfig()
     res = mj.solve(stretch, scene, mj.DockingProblem(ps.targets[0]), config)
     rep = res.report
-    assert set(rep) == {"reach_error", "clearance", "radius", "base_region", "joint_limits"}
+    assert set(rep) == {"reach_error", "clearance", "radius", "base_region", "joint_limits", "path"}
     assert rep["reach_error"]["value"] == pytest.approx(res.reach_error)
     assert rep["clearance"]["margin"] == pytest.approx(res.clearance - config.min_clearance)
     assert rep["clearance"]["geom"] in stretch.geom_names
