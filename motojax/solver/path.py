@@ -155,10 +155,9 @@ def wavefront(cost: jax.Array, goal: jax.Array) -> tuple[jax.Array, jax.Array]:
 
 def plan(fld, start_xy, goal_xy, r_in, r_drive, min_clearance, reach: int) -> Floor:
     """The navigation function to ``goal_xy`` on the floor of ``fld`` (every ``floor_factor``-th
-    voxel of the field),
-    for a base whose footprint holds the disc ``r_in`` and whose driving pose fits in
-    ``r_drive`` (at most ``reach`` cells, static). The start's and the goal's cells are never
-    blocked: the robot stands there."""
+    voxel of the field) for a base whose footprint holds the disc ``r_in`` and whose driving
+    pose fits in ``r_drive`` (at most ``reach`` cells, static). The start's and the goal's cells
+    are never blocked: the robot stands there."""
     cell = fld.voxel_size
     origin = fld.origin[:2]
     shape = jnp.asarray(fld.values.shape[:2])
