@@ -118,7 +118,15 @@ def _scipy(b: Benchmark) -> tuple[int, int]:
     return sum(r.fun - b.f_star < SUCCESS_TOL for r in runs), max(r.nfev for r in runs)
 
 
-@pytest.mark.parametrize("bench", BENCHMARKS, ids=[b.name for b in BENCHMARKS])
+# the 10-D Rastrigin and the 4-D Rosenbrock take 29 s and 17 s on 2 cores: slow
+LONG = {"rastrigin-10d", "rosenbrock-4d"}
+
+
+@pytest.mark.parametrize(
+    "bench",
+    [pytest.param(b, marks=pytest.mark.slow) if b.name in LONG else b for b in BENCHMARKS],
+    ids=[b.name for b in BENCHMARKS],
+)
 def test_finds_global_minimum_as_often_as_scipy(bench):
     ours, res = _ours(bench)
     reference, scipy_nfev = _scipy(bench)

@@ -29,6 +29,7 @@ def low_wall():
     return scene, np.array([0.25, 0.0, 0.65])
 
 
+@pytest.mark.slow  # several region solves: ~35 s
 def test_never_docks_over_unscanned_floor(stretch, low_wall):
     scene, target = low_wall
     res = mj.solve(stretch, scene, mj.DockingProblem(target))

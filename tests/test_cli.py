@@ -127,6 +127,7 @@ def _assert_two_views(png, robot, scene, result):
     assert drawn[:, :half].mean() > 0.02 and drawn[:, half:].mean() > 0.02
 
 
+@pytest.mark.slow  # a CLI solve with its own program: ~38 s
 def test_unreachable_target_exits_1(demo_run, tmp_path):
     folder, _, _ = demo_run
     out = tmp_path / "r.json"

@@ -84,6 +84,7 @@ def test_second_process_loads_the_solver_untraced(two_processes):
     assert warm["compile"] < 0.25 * cold["compile"], (cold["compile"], warm["compile"])
 
 
+@pytest.mark.slow  # a fresh compile in a subprocess: ~35 s
 def test_corrupt_program_entry_falls_back_to_compiling(two_processes):
     cache, (cold, _), _ = two_processes
     (entry,) = (cache / "programs").glob("dock_many-*.bin")
@@ -126,6 +127,7 @@ def worlds():
     return out
 
 
+@pytest.mark.slow  # compiles the many-worlds program: ~35 s
 def test_many_worlds_match_one_by_one(stretch, worlds):
     config = mj.SolverConfig(**SMALL)
     scenes_, targets = zip(*worlds, strict=True)

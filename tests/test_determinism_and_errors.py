@@ -341,6 +341,7 @@ def test_a_retry_replaces_only_infeasible_answers_by_their_best_feasible_copy():
     np.testing.assert_array_equal(seen[1][0], seeds)
 
 
+@pytest.mark.slow  # a batch program and a retry round: ~85 s (the retry has a unit test)
 def test_a_batch_solves_its_infeasible_problem_again_alone(stretch, default_program, table):
     """On a CPU (one problem a pass) a batch's infeasible answer is solved again on the
     single-problem program with another seed; its feasible answers are not touched."""

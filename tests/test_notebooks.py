@@ -63,6 +63,7 @@ def test_committed_with_outputs(name):
     assert path.stat().st_size < MAX_BYTES
 
 
+@pytest.mark.slow  # executes the quickstart notebook's solves: ~37 s
 def test_quickstart_runs():
     nb = execute("01_quickstart.ipynb")
     text = outputs_text(nb)

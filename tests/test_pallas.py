@@ -124,6 +124,7 @@ def edge_points(fld):
     return jnp.asarray(np.stack(pts), jnp.float32)
 
 
+@pytest.mark.slow  # interpreted Pallas on the CPU: ~8 s
 def test_edge_points_and_ragged_chunk(fld):
     """Grid and voxel boundaries, the contact mask, and 13 points (not a multiple of the chunk)
     against the oracle, with radii large enough that every hinge is active."""
@@ -143,7 +144,7 @@ def test_edge_points_and_ragged_chunk(fld):
     assert float(d[5]) == float(fld.far) and float(d[4]) < float(fld.far)
 
 
-@pytest.mark.parametrize("name", ["stretch", "dual_piper"])
+@pytest.mark.parametrize("name", ["stretch", pytest.param("dual_piper", marks=pytest.mark.slow)])
 def test_gradient_is_the_oracles_under_vmap(robots, fld, name):
     """The solver's local search takes jax.grad of one candidate under vmap."""
     robot = robots[name]
@@ -162,6 +163,7 @@ def test_gradient_is_the_oracles_under_vmap(robots, fld, name):
         assert_close(a, b)
 
 
+@pytest.mark.slow  # interpreted Pallas on the CPU: ~16 s
 def test_vmap_over_problems(stretch):
     """Batched problems (the solver's solve_batch): per-problem targets and fields."""
     flds = [random_field(seed=s) for s in (5, 6)]
@@ -183,6 +185,7 @@ def test_pack_corners_layout(fld):
     np.testing.assert_array_equal(corners[cell], want)
 
 
+@pytest.mark.slow  # interpreted Pallas on the CPU: ~14 s
 def test_single_candidate_and_leading_shape(stretch, fld):
     q = jnp.asarray(random_q(stretch, 6, seed=8, base_scale=1.5)).reshape(2, 3, -1)
     assert_close(fused(stretch, q, fld), oracle(stretch, q, fld))

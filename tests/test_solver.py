@@ -200,6 +200,7 @@ def test_pass_size(size, devices, per_pass, platform, want):
 CONVERGED = {"max_steps": 80, "patience": 20}
 
 
+@pytest.mark.slow  # several seeds of a full solve: ~35 s
 def test_seeds_agree_on_a_well_posed_problem(stretch, family_scenes):
     """The stuck-annealer failure of the paper: different seeds must land together."""
     ps, scene = family_scenes["fridge"]

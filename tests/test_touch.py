@@ -80,6 +80,7 @@ def builtin_problems():
     return out
 
 
+@pytest.mark.slow  # compiles the box search's program too: ~55 s
 def test_touch_answers_are_at_least_as_good_as_box_answers(stretch, builtin_problems):
     small = dict(num_chains=16, proposals_per_chain=32, max_steps=12, trajectory_steps=4)
     wins = []
@@ -95,6 +96,7 @@ def test_touch_answers_are_at_least_as_good_as_box_answers(stretch, builtin_prob
     assert np.mean(wins) >= 0.9, wins
 
 
+@pytest.mark.slow  # compiles the 7-DoF arm's program: ~65 s (benchmarks/compile.py compiles it too)
 def test_a_7dof_arm_on_a_holonomic_base_docks(holonomic):
     ps = scenes.generate("table_room", 0)
     scene = mj.Scene.from_points(ps.points, voxel_size=0.04)
