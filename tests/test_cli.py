@@ -148,7 +148,9 @@ def test_tests_use_a_temporary_cache(demo_run):
     if not os.environ.get("MOTOJAX_TEST_CACHE_DIR"):
         assert root.resolve().is_relative_to(Path(tempfile.gettempdir()).resolve())
     assert Path(jax.config.jax_compilation_cache_dir).resolve().is_relative_to(root.resolve())
-    assert any((root / "programs").iterdir())  # the demo's program was stored there
+    # the demo's program was stored there: in the program cache, or, where the subprocess
+    # found JAX's entry of the same program from an earlier compile, in JAX's cache
+    assert any(p.is_file() for p in root.rglob("*"))
 
 
 def test_demo_runs_without_open3d(demo_run, tmp_path):
