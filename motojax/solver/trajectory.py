@@ -53,7 +53,7 @@ class Drive(NamedTuple):
     """Algorithm 1's answer: the waypoints and what is known of them."""
 
     waypoints: jax.Array  # (T+1, dof) from the start to the goal (when reached)
-    clearance: jax.Array  # (T+1,) by the verdict's geometry
+    clearance: jax.Array  # (T+1,) by the verdict's geometry, at each and half way to it
     inside: jax.Array  # (T+1,) whether the robot lies inside the field window (checked)
     reached: jax.Array  # () the last waypoint is the goal
     evaluations: jax.Array  # () objective evaluations spent
