@@ -376,12 +376,18 @@ def _api_class():
             self.solver, self.voxel = solver, voxel
             self.scenes = _Lru(scene_cache_bytes)
             self.metrics = Metrics()
-            self._info: dict[str, Any] | None = None
+            self._info: asyncio.Future | None = None
 
         async def info(self) -> dict[str, Any]:
+            # one call for the requests that arrive before the first answer: each call queues at
+            # the solver like a job and would take a queue slot (and a 503) of its own
             if self._info is None:
-                self._info = await self.solver.info.remote()
-            return self._info
+                self._info = asyncio.ensure_future(self.solver.info.remote())
+            try:
+                return await asyncio.shield(self._info)
+            except BaseException:
+                self._info = None  # a refused or lost call is asked again by the next request
+                raise
 
         @app.post("/scenes")
         async def scenes(self, request: Request):
@@ -421,10 +427,9 @@ def _api_class():
                         "with POST /scenes",
                         status=404,
                     )
+                out = await self.solver.dock.remote({**job, "points": ref, "received": received})
             except InputError as err:
                 return err.status, {"error": str(err)}
-            try:
-                out = await self.solver.dock.remote({**job, "points": ref, "received": received})
             except BackPressureError:
                 return 503, {"error": "too many queued requests; retry later"}
             except RayActorError as err:  # the replica died with the job: say so, lose nothing

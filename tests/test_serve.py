@@ -345,7 +345,8 @@ def test_overload_answers_503_with_retry_after(tight):
     assert set(statuses) <= {200, 503} and 200 in statuses, statuses
     busy = [err for status, err in outcomes if status == 503]
     assert len(busy) >= n - 2 * (TIGHT_QUEUE + 2), statuses
-    assert all(e.retry_after == service.RETRY_AFTER_S and "queued" in e.message for e in busy)
+    said = {(e.retry_after, e.message) for e in busy}
+    assert all(e.retry_after == service.RETRY_AFTER_S and "queued" in e.message for e in busy), said
 
 
 def test_killed_replica_loses_no_request(tight):
