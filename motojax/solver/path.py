@@ -6,7 +6,7 @@ vertical column above it to the scene, over the robot's height. A cell where eve
 inscribed in the base's footprint would touch the scene, wherever in the cell the base
 stands, is blocked (so "no way" is never said of a gap the base might pass); elsewhere a
 cell costs more the closer the scene comes to the disc that holds the driving robot at any
-yaw. A wavefront from the docking pose's cell then gives every cell the
+yaw. A wavefront from the goal's cell (the trajectory's stand-off) then gives every cell the
 cost of its cheapest 8-connected way to the goal (``togo``, cost-weighted metres): waypoints
 that descend it go around obstacles, and a start the wavefront never reached has no path.
 """

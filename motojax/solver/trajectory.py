@@ -2,12 +2,18 @@
 on the pipeline's one objective (user terms and the region included), smoothness to the
 previous waypoint, and progress along the floor's navigation function (``path``).
 
+The way ends in a straight line: the stand-off (``stand_off``) is the docking pose backed away
+from the target by up to ``BACK_OFF`` along a line in that the check points find clear, so the
+arm unfolds in the open and slides into place. The floor is planned to the stand-off.
+
 For t = 1..T a waypoint is searched in the box of ``p.step`` around the previous one: a few
 rounds of proposals around a centre that moves by annealing acceptance (a worse round best is
 taken with probability exp(-worse / temperature), the temperature falling each round), the
 proposals narrowing each round (the last is the local refinement). The best few by score get
-the dense check points' clearance and the pick the verdict's, at it and half way there; when
-no move is clear the robot stays, and the next search spreads wider and weighs collisions more.
+the dense check points' clearance at them and half way there, and the pick the verdict's at it
+and at ``BETWEEN`` of the move; when no move is clear the robot stays, and the next search
+spreads wider and weighs collisions more. Within one step of the stand-off, and on the way in,
+the pick is the straight step on, and after a refusal one joint alone moves on.
 Progress is measured along the navigation function, so the base follows the cheapest way around
 obstacles instead of the straight line, and counts the larger of the base's and the yaw's steps
 left, so that the robot turns where there is room rather than at the goal. The arm stays at its
@@ -46,6 +52,11 @@ HEADINGS = 16
 CHECK_MARGIN = 0.005  # m over min_clearance the check points must show (they lie apart)
 STALL_WEIGHT = 10.0  # extra collision weight per waypoint that stayed put (no clear move)
 STAY = 1e8  # rank of staying put among the checked proposals: after every clear move
+BETWEEN = (1.0, 0.25, 0.5, 0.75)  # of the step: where the verdict judges a move
+# Stand-offs (m back from the docking base, away from the target) where the arm may finish
+# unfolding before the straight way in, and the check configurations along the longest way in.
+BACK_OFF = (0.1, 0.2, 0.3, 0.45)
+APPROACH_CHECKS = 16
 TEMPERATURE = 0.1  # of the first round, in units of one step of progress; x0.3 per round
 
 
@@ -53,7 +64,7 @@ class Drive(NamedTuple):
     """Algorithm 1's answer: the waypoints and what is known of them."""
 
     waypoints: jax.Array  # (T+1, dof) from the start to the goal (when reached)
-    clearance: jax.Array  # (T+1,) by the verdict's geometry, at each and half way to it
+    clearance: jax.Array  # (T+1,) by the verdict's geometry, at each and along the move to it
     inside: jax.Array  # (T+1,) whether the robot lies inside the field window (checked)
     reached: jax.Array  # () the last waypoint is the goal
     evaluations: jax.Array  # () objective evaluations spent
@@ -73,20 +84,40 @@ def driving_radius(robot: Robot, arm) -> jax.Array:
     return jnp.max(jnp.linalg.norm(robot.check_points(q)[:, :2], axis=-1))
 
 
+def stand_off(robot: Robot, fld, p: Inputs, goal) -> jax.Array:
+    """(dof,) where the way in to the docking pose ``goal`` starts: the goal backed away from the
+    target along the floor by the most of ``BACK_OFF`` over which the straight line in, arm at
+    its docking pose, is clear by the check points (``goal`` itself when none is). There the arm
+    has unfolded in the open, and the last stretch is a straight line into place."""
+    away = goal[:2] - p.target[:2]
+    heading = jnp.stack([jnp.cos(goal[2]), jnp.sin(goal[2])])
+    norm = jnp.linalg.norm(away)
+    u = jnp.where(norm > 1e-3, away / jnp.maximum(norm, 1e-3), -heading)
+    back = jnp.asarray(BACK_OFF, goal.dtype)
+    s = jnp.linspace(0.0, BACK_OFF[-1], APPROACH_CHECKS, dtype=goal.dtype)
+    line = jnp.tile(goal, (APPROACH_CHECKS, 1)).at[:, :2].add(s[:, None] * u)
+    clear = jnp.min(clearances(robot, fld, p, line), -1) >= p.min_clearance + CHECK_MARGIN
+    clear = jnp.cumprod(clear.astype(jnp.int32)) > 0  # the line from the goal out, unbroken
+    ok = jnp.all((s[None] > back[:, None] + 1e-6) | clear[None], axis=-1)
+    d = jnp.max(jnp.where(ok, back, 0.0))
+    return goal.at[:2].add(d * u)
+
+
 @jax.named_scope("trajectory")
 def trajectory(robot: Robot, static: Static, key, fld, p: Inputs, goal):
     """Waypoints from ``p.start`` to the docking pose ``goal`` (dof,), Algorithm 1; each
-    waypoint's clearance is the verdict's, at it and half way from the one before.
+    waypoint's clearance is the verdict's, at it and at ``BETWEEN`` of the move to it.
 
     Returns a ``Drive``."""
     w = p.params.weights
     score_fn = objective(static, p.params)
+    pre = stand_off(robot, fld, p, goal)
     r_in = path.inscribed_radius(np.asarray(static.footprint))
     factor = path.floor_factor(static.voxel)
-    floor = path.plan(
+    floor = path.plan(  # the way to the stand-off: the last stretch in is a straight line
         coarse(fld, factor),
         p.start[:2],
-        goal[:2],
+        pre[:2],
         r_in,
         driving_radius(robot, p.tuck),
         p.min_clearance,
@@ -100,15 +131,18 @@ def trajectory(robot: Robot, static: Static, key, fld, p: Inputs, goal):
 
     def references(prev):
         """Where the arm should be next and how much the docking terms count: the arm unfolds
-        once the base's remaining steps (along the way, and turning) come down to the arm's."""
+        once the base's remaining steps (along the way to the stand-off, and turning) come down
+        to the arm's, so it is unfolded there."""
         turn = jnp.abs(costs.wrap_angle(goal[2] - prev[2])) / p.step[2]
         left = jnp.maximum(path.at(floor, floor.length, prev[:2]) / base_step, turn)
         unfold = jnp.clip(1.0 - (left - 1.0) / jnp.maximum(arm_span, 1.0), 0.0, 1.0)
         return p.tuck + unfold * (goal[3:] - p.tuck), unfold
 
-    def search(prev, prev_clear, stalled, k):
-        """The next waypoint after ``prev`` and its verdict clearance; after ``stalled`` waypoints
+    def search(prev, prev_clear, stalled, phase, k):
+        """The next waypoint after ``prev`` and its verdict clearance, towards the stand-off
+        (``phase`` 0) or, from there, straight in to the goal (1); after ``stalled`` waypoints
         that stayed put, the proposals spread wider (up to the whole step box)."""
+        sub = jnp.where(phase, goal, pre)
         arm_ref, unfold = references(prev)
         ctx = context(robot, fld, p, start=prev)
 
@@ -117,7 +151,8 @@ def trajectory(robot: Robot, static: Static, key, fld, p: Inputs, goal):
             docking = terms["keypoint"] + terms["margin"]
             # each waypoint that stayed put weighs the collision term ten times more
             total = total + STALL_WEIGHT * stalled * terms["collision"]
-            togo = path.at(floor, floor.togo, cand[:, :2]) / base_step
+            straight = jnp.linalg.norm(cand[:, :2] - goal[:2], axis=-1)
+            togo = jnp.where(phase, straight, path.at(floor, floor.togo, cand[:, :2])) / base_step
             yaw = jnp.abs(costs.wrap_angle(goal[2] - cand[:, 2])) / p.step[2]
             arm = jnp.sum(jnp.abs(cand[:, 3:] - arm_ref) / p.step[3:], axis=-1)
             # the base's and the yaw's steps left count as the larger of the two (turning
@@ -133,8 +168,8 @@ def trajectory(robot: Robot, static: Static, key, fld, p: Inputs, goal):
         turn = costs.wrap_angle(goal[2:3] - prev[2:3])
         rest = jnp.clip(jnp.concatenate([turn, arm_ref - prev[3:]]), -p.step[2:], p.step[2:])
         headings = prev + jnp.concatenate([ring, jnp.tile(rest, (HEADINGS, 1))], axis=-1)
-        # the straight step to the goal and staying put (clear when the last waypoint was)
-        fixed = inside(jnp.concatenate([goal[None], prev[None], headings]))[:n]
+        # the straight step on and staying put (clear when the last waypoint was)
+        fixed = inside(jnp.concatenate([sub[None], prev[None], headings]))[:n]
         keys = jax.random.split(k, len(ROUNDS))
 
         def round_(carry, xs):
@@ -162,38 +197,46 @@ def trajectory(robot: Robot, static: Static, key, fld, p: Inputs, goal):
         )
         xs = (jnp.asarray(ROUNDS, prev.dtype), temps, keys, jnp.arange(len(ROUNDS)) == 0)
         (_, _, elite, elite_f), _ = jax.lax.scan(round_, init, xs)
-        # The best few get the check points' clearance (with a margin for their spacing);
-        # the goal, when within one step (and not just refused), ranks first and staying put
-        # last among the clear ones. The pick then gets the verdict's clearance, at it and
-        # half way there: a pick the verdict finds too close is not taken while staying put
-        # is clear.
-        to_goal = delta(prev, goal)
-        reach = jnp.all(jnp.abs(to_goal) <= p.step) & (stalled == 0)
-        elite = elite.at[-2].set(jnp.where(reach, prev + to_goal, elite[-2])).at[-1].set(prev)
-        elite_f = elite_f.at[-2].set(jnp.where(reach, -STAY, elite_f[-2])).at[-1].set(STAY)
-        short = p.min_clearance + CHECK_MARGIN - jnp.min(clearances(robot, fld, p, elite), -1)
+        # The best few get the check points' clearance at them and half way there (with a
+        # margin for the points' spacing); staying put ranks last among the clear ones.
+        elite = elite.at[-1].set(prev)
+        elite_f = elite_f.at[-1].set(STAY)
+        ends = jnp.stack([elite, prev + 0.5 * delta(prev, elite)])
+        short = p.min_clearance + CHECK_MARGIN - jnp.min(clearances(robot, fld, p, ends), (0, 2))
         pick = elite[jnp.argmin(jnp.where(short <= 0, elite_f, 2 * STAY + short))]
-        way = jnp.stack([pick, prev + 0.5 * delta(prev, pick)])
+        # Within one step of the stand-off, and on the way in, the pick is the straight step on;
+        # after each refused try one joint alone moves on (the one with most of its step left
+        # first, the next after another refusal): where the straight move sweeps the arm into
+        # the scene, turning first and lifting after may not.
+        to_sub = delta(prev, sub)
+        near = jnp.all(jnp.abs(to_sub) <= p.step) | (phase == 1)
+        scale = jnp.minimum(1.0, jnp.min(p.step / jnp.maximum(jnp.abs(to_sub), 1e-9)))
+        order = jnp.argsort(-jnp.abs(to_sub) / p.step)
+        one = order[(stalled.astype(jnp.int32) - 1) % prev.shape[0]]
+        alone = prev.at[one].add(jnp.clip(to_sub[one], -p.step[one], p.step[one]))
+        pick = jnp.where(near, jnp.where(stalled == 0, prev + scale * to_sub, alone), pick)
+        way = prev + jnp.asarray(BETWEEN, prev.dtype)[:, None] * delta(prev, pick)
         pick_clear = jnp.min(verdict_clearances(robot, static, fld, p, way))
         stay = (pick_clear < p.min_clearance) & (prev_clear >= p.min_clearance)
         return jnp.where(stay, prev, pick), jnp.where(stay, prev_clear, pick_clear)
 
     def advance(carry, k):
-        prev, prev_clear, stalled, searched = carry
+        prev, prev_clear, stalled, phase, searched = carry
         there = jnp.all(jnp.abs(delta(prev, goal)) <= 1e-5)
         # a real branch when one problem runs alone (a CPU pass): once there, no search runs
         nxt, clear = jax.lax.cond(
             there,
             lambda: (goal, prev_clear),
-            lambda: search(prev, prev_clear, stalled, k),
+            lambda: search(prev, prev_clear, stalled, phase, k),
         )
         stalled = jnp.where(jnp.all(nxt == prev), stalled + 1.0, 0.0)
-        return (nxt, clear, stalled, searched + ~there), (nxt, clear)
+        phase = phase | jnp.all(jnp.abs(delta(nxt, pre)) <= 1e-5)
+        return (nxt, clear, stalled, phase, searched + ~there), (nxt, clear)
 
     keys = jax.random.split(key, static.trajectory_steps)
     start_clear = jnp.min(verdict_clearances(robot, static, fld, p, p.start))
-    init = (p.start, start_clear, jnp.zeros((), p.start.dtype), jnp.int32(0))
-    (last, _, _, searched), (waypoints, clear) = jax.lax.scan(advance, init, keys)
+    init = (p.start, start_clear, jnp.zeros((), p.start.dtype), jnp.bool_(False), jnp.int32(0))
+    (last, _, _, _, searched), (waypoints, clear) = jax.lax.scan(advance, init, keys)
     traj = jnp.concatenate([p.start[None], waypoints], axis=0)
     traj = traj.at[:, 2].set(costs.wrap_angle(traj[:, 2]))
     xy = robot.check_points(traj)[..., :2]
