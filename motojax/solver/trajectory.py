@@ -220,33 +220,46 @@ def trajectory(robot: Robot, static: Static, key, fld, p: Inputs, goal):
         stay = (pick_clear < p.min_clearance) & (prev_clear >= p.min_clearance)
         return jnp.where(stay, prev, pick), jnp.where(stay, prev_clear, pick_clear)
 
-    def advance(carry, k):
-        prev, prev_clear, stalled, phase, searched = carry
-        there = jnp.all(jnp.abs(delta(prev, goal)) <= 1e-5)
-        # a real branch when one problem runs alone (a CPU pass): once there, no search runs
-        nxt, clear = jax.lax.cond(
-            there,
-            lambda: (goal, prev_clear),
-            lambda: search(prev, prev_clear, stalled, phase, k),
-        )
+    def arrived(q):
+        return jnp.all(jnp.abs(delta(q, goal)) <= 1e-5)
+
+    def advance(carry):
+        t, prev, prev_clear, stalled, phase, way, clear = carry
+        nxt, nxt_clear = search(prev, prev_clear, stalled, phase, keys[t])
         stalled = jnp.where(jnp.all(nxt == prev), stalled + 1.0, 0.0)
         phase = phase | jnp.all(jnp.abs(delta(nxt, pre)) <= 1e-5)
-        return (nxt, clear, stalled, phase, searched + ~there), (nxt, clear)
+        way, clear = way.at[t + 1].set(nxt), clear.at[t + 1].set(nxt_clear)
+        return t + 1, nxt, nxt_clear, stalled, phase, way, clear
 
-    keys = jax.random.split(key, static.trajectory_steps)
+    # a loop that ends once the goal is reached (in a batch, once every problem's is: those
+    # already there keep their state)
+    steps = static.trajectory_steps
+    keys = jax.random.split(key, steps)
     start_clear = jnp.min(verdict_clearances(robot, static, fld, p, p.start))
-    init = (p.start, start_clear, jnp.zeros((), p.start.dtype), jnp.bool_(False), jnp.int32(0))
-    (last, _, _, _, searched), (waypoints, clear) = jax.lax.scan(advance, init, keys)
-    traj = jnp.concatenate([p.start[None], waypoints], axis=0)
+    init = (
+        jnp.int32(0),
+        p.start,
+        start_clear,
+        jnp.zeros((), p.start.dtype),
+        jnp.bool_(False),
+        jnp.tile(p.start, (steps + 1, 1)),
+        jnp.full(steps + 1, start_clear),
+    )
+    searched, last, last_clear, _, _, traj, clear = jax.lax.while_loop(
+        lambda c: (c[0] < steps) & ~arrived(c[1]), advance, init
+    )
+    after = jnp.arange(steps + 1) > searched  # the robot stays where the loop ended
+    traj = jnp.where(after[:, None], last, traj)
+    clear = jnp.where(after, last_clear, clear)
     traj = traj.at[:, 2].set(costs.wrap_angle(traj[:, 2]))
     xy = robot.check_points(traj)[..., :2]
     low = fld.origin[:2]
     high = low + fld.voxel_size * (jnp.asarray(fld.values.shape[:2]) - 1)
     return Drive(
         waypoints=traj,
-        clearance=jnp.concatenate([start_clear[None], clear]),
+        clearance=clear,
         inside=jnp.all((xy >= low) & (xy <= high), axis=(-2, -1)),
-        reached=jnp.all(jnp.abs(delta(last, goal)) <= 1e-5),
+        reached=arrived(last),
         evaluations=searched * (len(ROUNDS) * n),
         floor=floor,
     )
