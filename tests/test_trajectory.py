@@ -13,8 +13,8 @@ from scipy.sparse import coo_matrix
 from scipy.sparse.csgraph import dijkstra
 
 import motojax as mj
-from benchmarks import reference
-from motojax.solver import build, path
+from benchmarks import paths, reference
+from motojax.solver import build, path, trajectory
 
 VOXEL = 0.04
 CONFIG = mj.SolverConfig(num_chains=16, proposals_per_chain=32, max_steps=10)
@@ -112,6 +112,72 @@ def test_no_way_to_the_docking_pose_is_infeasible_and_says_where(stretch):
     assert not res.stats["trajectory_ok"] and row["why"] == res.stats["trajectory_note"]
     # the pose itself meets every other criterion: it is the way that is missing
     assert all(r["ok"] for k, r in res.report.items() if k != "path")
+
+
+@pytest.mark.parametrize(("post", "back"), [(None, 0.45), (0.65, 0.2)])
+def test_the_stand_off_backs_away_as_far_as_the_line_in_is_clear(stretch, post, back):
+    """Docking base 1.2 m from the table's target: with open floor behind it the stand-off is
+    the longest back-off; with a post behind it, the longest whose line in the reference finds
+    clear, and the next longer line is one the reference finds too close."""
+    points = (
+        _table()
+        if post is None
+        else np.concatenate([_table(), _box(post, post + 0.1, -0.5, 0.5, 1.2)])
+    )
+    scene = mj.Scene.from_points(points, voxel_size=VOXEL)
+    prep = mj.prepare(stretch, scene, mj.DockingProblem(TARGET), CONFIG)
+    goal = stretch.home()
+    goal[:3] = [1.2, 0.0, 0.0]  # the target lies along +x: backing away is along -x
+    pre = np.asarray(trajectory.stand_off(stretch, prep.field, prep.inputs, jnp.asarray(goal)))
+    np.testing.assert_allclose(pre[1:], goal[1:], atol=1e-6)
+    assert goal[0] - pre[0] == pytest.approx(back, abs=1e-5)
+    judge = reference.Judge(stretch, points, TARGET, contact_radius=CONFIG.contact_radius)
+    tol = VOXEL / 2 + 0.002  # the check points' field against exact distances
+
+    def line(length):
+        return min(
+            judge(np.r_[goal[0] - s, goal[1:]])["clearance"]
+            for s in np.arange(0, length + 1e-9, 0.01)
+        )
+
+    assert line(back) >= CONFIG.min_clearance - tol
+    longer = [b for b in trajectory.BACK_OFF if b > back + 1e-9]
+    if longer:
+        assert line(longer[0]) < CONFIG.min_clearance + trajectory.CHECK_MARGIN + tol
+
+
+def _shelf():
+    """A shelf open towards -x: two sides, a back, boards at 0.55, 0.9 and 1.25 m."""
+    parts = [_box(1.6, 1.95, y, y + 0.02, 1.27) for y in (-0.47, 0.45)]
+    parts.append(_box(1.93, 1.95, -0.45, 0.45, 1.27))
+    x, y = np.meshgrid(np.arange(1.6, 1.95, 0.02), np.arange(-0.45, 0.45, 0.02))
+    for z in (0.55, 0.57, 0.9, 0.92, 1.25, 1.27):
+        parts.append(np.stack([x.ravel(), y.ravel(), np.full(x.size, z)], 1))
+    return np.concatenate(parts)
+
+
+def test_into_a_shelf_the_last_stretch_is_a_straight_line_clear_between_waypoints(stretch):
+    """The gripper goes between two boards: the last waypoints have the docking pose's yaw and
+    arm and slide in along the line away from the target; every waypoint and three
+    configurations between each pair clear by the reference."""
+    points, target = _shelf(), np.array([1.68, 0.0, 0.72])
+    scene = mj.Scene.from_points(points, voxel_size=VOXEL)
+    start = stretch.home()
+    start[:2] = [0.0, -0.2]
+    res = mj.solve(stretch, scene, mj.DockingProblem(target, start=start), CONFIG)
+    assert res.feasible, res.reason
+    assert res.stats["trajectory_ok"], res.stats["trajectory_note"]
+    traj = res.trajectory
+    np.testing.assert_allclose(traj[-1], res.q, atol=1e-5)
+    same = np.all(np.abs(traj[:, 2:] - res.q[2:]) < 1e-5, axis=1)
+    k = len(same) - np.argmin(same[::-1])  # the first of the last run of such waypoints
+    away = (res.q[:2] - target[:2]) / np.linalg.norm(res.q[:2] - target[:2])
+    off = traj[k:, :2] - res.q[:2]
+    assert np.abs(off @ np.array([-away[1], away[0]])).max() < 1e-4  # on the line
+    assert (off @ away).max() >= trajectory.BACK_OFF[0] - 1e-4  # from a stand-off back there
+    judge = reference.Judge(stretch, points, target, contact_radius=CONFIG.contact_radius)
+    clear = paths.trajectory_clear(judge, traj)
+    assert clear["min"] >= CONFIG.min_clearance - (VOXEL / 2 + 0.002), clear["worst"]
 
 
 def _grid_graph(cost):
