@@ -160,7 +160,8 @@ class SolverConfig:
     problems_per_pass: ``solve_batch`` solves its problems in passes of at most this many
         (vmapped within a pass, passes one after another), so that device memory grows with the
         pass, not with B; None = one problem a pass on a CPU (each stops at its own patience),
-        else 2**20 proposals per annealing step and at most 1,024 problems a pass. Pass sizes of
+        else 2**20 proposals per annealing step and at most 1,024 problems a pass, fewer where
+        the device's memory holds fewer (one more compile). Pass sizes of
         two or more give the answers of one pass; a pass of one runs its problem unbatched.
     """
 

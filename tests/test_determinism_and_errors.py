@@ -628,3 +628,10 @@ def test_a_batch_too_large_for_the_device_is_refused_clearly():
         batching.check_memory(fn, 1024, {"bytes_limit": 2 << 30, "bytes_in_use": 0})
     batching.check_memory(fn, 1024, {"bytes_limit": 8 << 30, "bytes_in_use": 0})  # fits
     batching.check_memory(fn, 1024, {})  # no limit reported (the CPU): nothing to check
+    # what solve_batch reads to shrink its default passes: about how many fit, need, limit
+    assert batching.fitting(fn, 1024, {"bytes_limit": 2 << 30, "bytes_in_use": 0}) == (
+        512,
+        4.0,
+        2.0,
+    )
+    assert batching.fitting(fn, 1024, {"bytes_limit": 8 << 30, "bytes_in_use": 4 << 30}) is None

@@ -215,6 +215,13 @@ def run(
     order = [[i] for i in range(n)] if one_by_one else [list(range(n)) + [n - 1] * (size - n)]
     first = inputs(order[0], given[order[0]])
     fn, compile_seconds, program = compiled(robot, static, *first, verbose=verbose)
+    short = None if one_by_one or config.problems_per_pass else fitting(fn, per_pass)
+    if short is not None:  # passes of the default size do not fit this device: smaller ones
+        smaller = dataclasses.replace(config, problems_per_pass=max(short[0], len(devices)))
+        per_pass = passes(smaller, size, len(devices), devices[0].platform)
+        static = dataclasses.replace(static, per_pass=0 if per_pass == rows else per_pass)
+        fn, more_seconds, program = compiled(robot, static, *first, verbose=verbose)
+        compile_seconds += more_seconds
     check_memory(fn, rows)
     t0 = time.perf_counter()
     what = f"solving {n} problems" + ("" if one_by_one else f" in passes of {per_pass}")
@@ -317,24 +324,35 @@ def as_default_float(tree):
     return jax.tree.map(cast, tree)
 
 
-def check_memory(fn, size: int, stats: dict | None = None) -> None:
-    """A clear error before the run when the compiled program cannot fit the device memory
-    (``stats``: the device's ``memory_stats()``, read when None)."""
+def fitting(fn, size: int, stats: dict | None = None) -> tuple[int, float, float] | None:
+    """When the compiled program ``fn`` of ``size`` problems cannot fit the device memory:
+    (about how many problems would, GiB it needs, GiB there are); None when it fits or the
+    device reports no limit (the host CPU). ``stats``: the device's ``memory_stats()``, read
+    when None."""
     if stats is None:
         stats = jax.local_devices()[0].memory_stats() or {}
     limit = stats.get("bytes_limit")
-    if not limit:  # the host CPU reports none: nothing to check against
-        return
+    if not limit:
+        return None
     try:
         mem = fn.memory_analysis()
         need = mem.temp_size_in_bytes + mem.argument_size_in_bytes + mem.output_size_in_bytes
     except (AttributeError, NotImplementedError, TypeError):
-        return
+        return None
     free = limit - stats.get("bytes_in_use", 0)
-    if need > free:
-        fits = max(1, int(size * free / need))
+    if need <= free:
+        return None
+    return max(1, int(size * free / need)), need / 2**30, limit / 2**30
+
+
+def check_memory(fn, size: int, stats: dict | None = None) -> None:
+    """A clear error before the run when the compiled program cannot fit the device memory."""
+    short = fitting(fn, size, stats)
+    if short is not None:
+        fits, need, limit = short
         raise MemoryError(
-            f"solve_batch of {size} problems needs {need / 2**30:.1f} GiB of device memory; "
-            f"{limit / 2**30:.1f} GiB is available. Solve at most about {fits} problems per call "
-            f"or use a coarser voxel_size / a cropped scene"
+            f"solve_batch of {size} problems needs {need:.1f} GiB of device memory; "
+            f"{limit:.1f} GiB is available. Solve at most about {fits} problems per call "
+            f"(or per pass: SolverConfig.problems_per_pass) or use a coarser voxel_size / a "
+            f"cropped scene"
         )
