@@ -16,6 +16,7 @@ The problems are those of ``benchmarks.solve_batch`` (counter_wall seed 0, jitte
 from __future__ import annotations
 
 import dataclasses
+import inspect
 from collections.abc import Sequence
 from typing import Any
 
@@ -32,12 +33,14 @@ GPU_SIZES = (1024,)
 QUICK_SIZES = (1, 2)
 
 
-def stage_functions(robot, static, fld) -> dict[str, Any]:
+def stage_functions(robot, static) -> dict[str, Any]:
     """Per-problem stage functions, vmapped over (keys, problems[, inputs]) and jitted: the
-    solver's own stages, called as ``stages.dock_one`` calls them."""
+    solver's own stages, called as ``stages.dock_one`` calls them, on the field window that
+    ``solve_batch`` cuts around the targets (an argument shared by the batch, as in a solve,
+    not a constant folded into the program)."""
 
     def annealer(cfg):
-        def run(k, p):
+        def run(k, fld, p):
             _, coarse_fn = objective.scorers(robot, static, fld, p)
             coarse_fld = objective.coarse(fld, static.coarsen)
             cfg_static = dataclasses.replace(static, anneal=cfg)
@@ -45,18 +48,21 @@ def stage_functions(robot, static, fld) -> dict[str, Any]:
 
         return run
 
-    def polish(p, res):
+    def polish(fld, p, res):
         return stages.polish(objective.scorers(robot, static, fld, p)[0], res, p, static)[0]
 
-    def repair(p, res, q):  # the verdict, the repair descent where it fails, the judge
+    def verdict(fld, p, res, q):  # the verdict, the repair descent where it fails, the judge
         answer = stages.verify(robot, static, fld, p, q)
         fixed, _ = stages.repair(robot, static, fld, p, answer)
-        return stages.judge(robot, static, fld, p, answer, fixed, res)[0].q
+        return stages.judge(robot, static, fld, p, answer, fixed, res)[0]
 
-    def trajectory(k, p, q):
+    def repair(fld, p, res, q):
+        return verdict(fld, p, res, q).q
+
+    def trajectory(k, fld, p, q):
         return stages.trajectory(robot, static, k, fld, p, q).waypoints
 
-    def total(k, p):
+    def total(k, fld, p):
         return stages.dock_one(robot, static, k, fld, p)
 
     steps = {
@@ -65,7 +71,15 @@ def stage_functions(robot, static, fld) -> dict[str, Any]:
     }
     fns = {"anneal": annealer(static.anneal), **steps, "polish": polish, "repair": repair}
     fns |= {"trajectory": trajectory, "total": total}
-    return {name: jax.jit(jax.vmap(fn)) for name, fn in fns.items()}
+    fns["verdict"] = verdict
+
+    def batched(fn):  # the field is the argument after the key, or the first
+        first = next(iter(inspect.signature(fn).parameters))
+        axes = (0, None) if first == "k" else (None,)
+        n = len(inspect.signature(fn).parameters)
+        return jax.jit(jax.vmap(fn, in_axes=axes + (0,) * (n - len(axes))))
+
+    return {name: batched(fn) for name, fn in fns.items()}
 
 
 def measure(robot, config, scene, targets, repeats: int) -> list[dict[str, Any]]:
@@ -73,23 +87,23 @@ def measure(robot, config, scene, targets, repeats: int) -> list[dict[str, Any]]
     static = build.static_settings(robot, config, None)
     voxel = float(scene.field.voxel_size)
     static = dataclasses.replace(static, voxel=voxel, coarsen=objective.coarsen_factor(voxel))
-    fld = batching.as_default_float(scene.field)
-    problems = [
-        build.inputs(robot, config, t, robot.home(), 0, None, fld=scene.field) for t in targets
-    ]
+    window = build.fields(robot, scene, targets, config)
+    fld = jax.device_put(batching.as_default_float(window))
+    problems = [build.inputs(robot, config, t, robot.home(), 0, None, fld=window) for t in targets]
     p = jax.device_put(batching.as_default_float(build.stack(problems)))
     keys = jax.vmap(jax.random.key)(jnp.arange(len(targets), dtype=jnp.uint32))
-    fns = stage_functions(robot, static, fld)
-    res = fns["anneal"](keys, p)
-    q = fns["polish"](p, res)
+    fns = stage_functions(robot, static)
+    res = fns["anneal"](keys, fld, p)
+    q = fns["polish"](fld, p, res)
+    goal = fns.pop("verdict")(fld, p, res, q).q  # the trajectory drives to the judged answer
     args = {
-        "anneal": (keys, p),
-        "anneal_1": (keys, p),
-        "anneal_5": (keys, p),
-        "polish": (p, res),
-        "repair": (p, res, q),
-        "trajectory": (keys, p, q),
-        "total": (keys, p),
+        "anneal": (keys, fld, p),
+        "anneal_1": (keys, fld, p),
+        "anneal_5": (keys, fld, p),
+        "polish": (fld, p, res),
+        "repair": (fld, p, res, q),
+        "trajectory": (keys, fld, p, goal),
+        "total": (keys, fld, p),
     }
     seconds = {}
     for name, fn in fns.items():

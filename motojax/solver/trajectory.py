@@ -144,92 +144,106 @@ def trajectory(robot: Robot, static: Static, key, fld, p: Inputs, goal):
         that stayed put, the proposals spread wider (up to the whole step box)."""
         sub = jnp.where(phase, goal, pre)
         arm_ref, unfold = references(prev)
-        ctx = context(robot, fld, p, start=prev)
 
-        def score(cand):
-            total, terms = score_fn(cand, ctx)
-            docking = terms["keypoint"] + terms["margin"]
-            # each waypoint that stayed put weighs the collision term ten times more
-            total = total + STALL_WEIGHT * stalled * terms["collision"]
-            straight = jnp.linalg.norm(cand[:, :2] - goal[:2], axis=-1)
-            togo = jnp.where(phase, straight, path.at(floor, floor.togo, cand[:, :2])) / base_step
-            yaw = jnp.abs(costs.wrap_angle(goal[2] - cand[:, 2])) / p.step[2]
-            arm = jnp.sum(jnp.abs(cand[:, 3:] - arm_ref) / p.step[3:], axis=-1)
-            # the base's and the yaw's steps left count as the larger of the two (turning
-            # where there is room, before the approach), plus a little of each
-            progress = jnp.maximum(togo, yaw) + 0.25 * (togo + yaw) + arm
-            return total - (1.0 - unfold) * docking + w.keypoint * 0.1 * progress
+        def explore():
+            """Rounds of proposals; the best clear one by the check points (else staying put)."""
+            ctx = context(robot, fld, p, start=prev)
 
-        def inside(cand):
-            cand = prev + jnp.clip(delta(prev, cand), -p.step, p.step)
-            return cand.at[:, 3:].set(jnp.clip(cand[:, 3:], p.lower[3:], p.upper[3:]))
+            def score(cand):
+                total, terms = score_fn(cand, ctx)
+                docking = terms["keypoint"] + terms["margin"]
+                # each waypoint that stayed put weighs the collision term ten times more
+                total = total + STALL_WEIGHT * stalled * terms["collision"]
+                straight = jnp.linalg.norm(cand[:, :2] - goal[:2], axis=-1)
+                togo = (
+                    jnp.where(phase, straight, path.at(floor, floor.togo, cand[:, :2])) / base_step
+                )
+                yaw = jnp.abs(costs.wrap_angle(goal[2] - cand[:, 2])) / p.step[2]
+                arm = jnp.sum(jnp.abs(cand[:, 3:] - arm_ref) / p.step[3:], axis=-1)
+                # the base's and the yaw's steps left count as the larger of the two (turning
+                # where there is room, before the approach), plus a little of each
+                progress = jnp.maximum(togo, yaw) + 0.25 * (togo + yaw) + arm
+                return total - (1.0 - unfold) * docking + w.keypoint * 0.1 * progress
 
-        # one step along each heading, yaw and arm straight towards their references
-        turn = costs.wrap_angle(goal[2:3] - prev[2:3])
-        rest = jnp.clip(jnp.concatenate([turn, arm_ref - prev[3:]]), -p.step[2:], p.step[2:])
-        headings = prev + jnp.concatenate([ring, jnp.tile(rest, (HEADINGS, 1))], axis=-1)
-        # the straight step on and staying put (clear when the last waypoint was)
-        fixed = inside(jnp.concatenate([sub[None], prev[None], headings]))[:n]
-        keys = jax.random.split(k, len(ROUNDS))
+            def inside(cand):
+                cand = prev + jnp.clip(delta(prev, cand), -p.step, p.step)
+                return cand.at[:, 3:].set(jnp.clip(cand[:, 3:], p.lower[3:], p.upper[3:]))
 
-        def round_(carry, xs):
-            centre, centre_f, elite, elite_f = carry
-            spread, temp, kr, first = xs
-            k_prop, k_accept = jax.random.split(kr)
-            noise = jax.random.normal(k_prop, (n, prev.shape[0]), prev.dtype)
-            cand = inside(centre + jnp.minimum(spread * (1.0 + stalled), 1.0) * noise * p.step)
-            cand = jnp.where(first, cand.at[: len(fixed)].set(fixed), cand)
-            f = score(cand)
-            b = jnp.argmin(f)
-            worse = jnp.maximum(f[b] - centre_f, 0.0)
-            accept = jax.random.uniform(k_accept) < jnp.exp(-worse / temp)
-            centre, centre_f = jnp.where(accept, cand[b], centre), jnp.where(accept, f[b], centre_f)
-            pool, pool_f = jnp.concatenate([elite, cand]), jnp.concatenate([elite_f, f])
-            _, top = jax.lax.top_k(-pool_f, DENSE_WAYPOINTS)
-            return (centre, centre_f, pool[top], pool_f[top]), None
+            # one step along each heading, yaw and arm straight towards their references
+            turn = costs.wrap_angle(goal[2:3] - prev[2:3])
+            rest = jnp.clip(jnp.concatenate([turn, arm_ref - prev[3:]]), -p.step[2:], p.step[2:])
+            headings = prev + jnp.concatenate([ring, jnp.tile(rest, (HEADINGS, 1))], axis=-1)
+            # the straight step on and staying put (clear when the last waypoint was)
+            fixed = inside(jnp.concatenate([sub[None], prev[None], headings]))[:n]
+            keys = jax.random.split(k, len(ROUNDS))
 
-        temps = TEMPERATURE * w.keypoint * 0.1 * 0.3 ** jnp.arange(len(ROUNDS))
-        init = (  # the first round's best is always taken: the centre starts at no score
-            prev,
-            jnp.asarray(jnp.inf, prev.dtype),
-            jnp.broadcast_to(prev, (DENSE_WAYPOINTS, prev.shape[0])),
-            jnp.full(DENSE_WAYPOINTS, jnp.inf, prev.dtype),
-        )
-        xs = (jnp.asarray(ROUNDS, prev.dtype), temps, keys, jnp.arange(len(ROUNDS)) == 0)
-        (_, _, elite, elite_f), _ = jax.lax.scan(round_, init, xs)
-        # The best few get the check points' clearance at them and half way there (with a
-        # margin for the points' spacing); staying put ranks last among the clear ones.
-        elite = elite.at[-1].set(prev)
-        elite_f = elite_f.at[-1].set(STAY)
-        ends = jnp.stack([elite, prev + 0.5 * delta(prev, elite)])
-        short = p.min_clearance + CHECK_MARGIN - jnp.min(clearances(robot, fld, p, ends), (0, 2))
-        pick = elite[jnp.argmin(jnp.where(short <= 0, elite_f, 2 * STAY + short))]
+            def round_(carry, xs):
+                centre, centre_f, elite, elite_f = carry
+                spread, temp, kr, first = xs
+                k_prop, k_accept = jax.random.split(kr)
+                noise = jax.random.normal(k_prop, (n, prev.shape[0]), prev.dtype)
+                cand = inside(centre + jnp.minimum(spread * (1.0 + stalled), 1.0) * noise * p.step)
+                cand = jnp.where(first, cand.at[: len(fixed)].set(fixed), cand)
+                f = score(cand)
+                b = jnp.argmin(f)
+                worse = jnp.maximum(f[b] - centre_f, 0.0)
+                accept = jax.random.uniform(k_accept) < jnp.exp(-worse / temp)
+                centre, centre_f = (
+                    jnp.where(accept, cand[b], centre),
+                    jnp.where(accept, f[b], centre_f),
+                )
+                pool, pool_f = jnp.concatenate([elite, cand]), jnp.concatenate([elite_f, f])
+                _, top = jax.lax.top_k(-pool_f, DENSE_WAYPOINTS)
+                return (centre, centre_f, pool[top], pool_f[top]), None
+
+            temps = TEMPERATURE * w.keypoint * 0.1 * 0.3 ** jnp.arange(len(ROUNDS))
+            init = (  # the first round's best is always taken: the centre starts at no score
+                prev,
+                jnp.asarray(jnp.inf, prev.dtype),
+                jnp.broadcast_to(prev, (DENSE_WAYPOINTS, prev.shape[0])),
+                jnp.full(DENSE_WAYPOINTS, jnp.inf, prev.dtype),
+            )
+            xs = (jnp.asarray(ROUNDS, prev.dtype), temps, keys, jnp.arange(len(ROUNDS)) == 0)
+            (_, _, elite, elite_f), _ = jax.lax.scan(round_, init, xs)
+            # The best few get the check points' clearance at them and half way there (with a
+            # margin for the points' spacing); staying put ranks last among the clear ones.
+            elite = elite.at[-1].set(prev)
+            elite_f = elite_f.at[-1].set(STAY)
+            ends = jnp.stack([elite, prev + 0.5 * delta(prev, elite)])
+            short = (
+                p.min_clearance + CHECK_MARGIN - jnp.min(clearances(robot, fld, p, ends), (0, 2))
+            )
+            return elite[jnp.argmin(jnp.where(short <= 0, elite_f, 2 * STAY + short))]
+
         # Within one step of the stand-off, and on the way in, the pick is the straight step on;
         # after each refused try one joint alone moves on (the one with most of its step left
         # first, the next after another refusal): where the straight move sweeps the arm into
-        # the scene, turning first and lifting after may not.
+        # the scene, turning first and lifting after may not. A real branch when one problem
+        # runs alone (a CPU pass): then no proposals are searched there.
         to_sub = delta(prev, sub)
         near = jnp.all(jnp.abs(to_sub) <= p.step) | (phase == 1)
         scale = jnp.minimum(1.0, jnp.min(p.step / jnp.maximum(jnp.abs(to_sub), 1e-9)))
         order = jnp.argsort(-jnp.abs(to_sub) / p.step)
         one = order[(stalled.astype(jnp.int32) - 1) % prev.shape[0]]
         alone = prev.at[one].add(jnp.clip(to_sub[one], -p.step[one], p.step[one]))
-        pick = jnp.where(near, jnp.where(stalled == 0, prev + scale * to_sub, alone), pick)
+        forced = jnp.where(stalled == 0, prev + scale * to_sub, alone)
+        pick = jax.lax.cond(near, lambda: forced, explore)
         way = prev + jnp.asarray(BETWEEN, prev.dtype)[:, None] * delta(prev, pick)
         pick_clear = jnp.min(verdict_clearances(robot, static, fld, p, way))
         stay = (pick_clear < p.min_clearance) & (prev_clear >= p.min_clearance)
-        return jnp.where(stay, prev, pick), jnp.where(stay, prev_clear, pick_clear)
+        spent = jnp.where(near, 0, len(ROUNDS) * n)  # objective evaluations
+        return jnp.where(stay, prev, pick), jnp.where(stay, prev_clear, pick_clear), spent
 
     def arrived(q):
         return jnp.all(jnp.abs(delta(q, goal)) <= 1e-5)
 
     def advance(carry):
-        t, prev, prev_clear, stalled, phase, way, clear = carry
-        nxt, nxt_clear = search(prev, prev_clear, stalled, phase, keys[t])
+        t, prev, prev_clear, stalled, phase, way, clear, evals = carry
+        nxt, nxt_clear, spent = search(prev, prev_clear, stalled, phase, keys[t])
         stalled = jnp.where(jnp.all(nxt == prev), stalled + 1.0, 0.0)
         phase = phase | jnp.all(jnp.abs(delta(nxt, pre)) <= 1e-5)
         way, clear = way.at[t + 1].set(nxt), clear.at[t + 1].set(nxt_clear)
-        return t + 1, nxt, nxt_clear, stalled, phase, way, clear
+        return t + 1, nxt, nxt_clear, stalled, phase, way, clear, evals + spent
 
     # a loop that ends once the goal is reached (in a batch, once every problem's is: those
     # already there keep their state)
@@ -244,11 +258,12 @@ def trajectory(robot: Robot, static: Static, key, fld, p: Inputs, goal):
         jnp.bool_(False),
         jnp.tile(p.start, (steps + 1, 1)),
         jnp.full(steps + 1, start_clear),
+        jnp.int32(0),
     )
-    searched, last, last_clear, _, _, traj, clear = jax.lax.while_loop(
+    taken, last, last_clear, _, _, traj, clear, evals = jax.lax.while_loop(
         lambda c: (c[0] < steps) & ~arrived(c[1]), advance, init
     )
-    after = jnp.arange(steps + 1) > searched  # the robot stays where the loop ended
+    after = jnp.arange(steps + 1) > taken  # the robot stays where the loop ended
     traj = jnp.where(after[:, None], last, traj)
     clear = jnp.where(after, last_clear, clear)
     traj = traj.at[:, 2].set(costs.wrap_angle(traj[:, 2]))
@@ -260,6 +275,6 @@ def trajectory(robot: Robot, static: Static, key, fld, p: Inputs, goal):
         clearance=clear,
         inside=jnp.all((xy >= low) & (xy <= high), axis=(-2, -1)),
         reached=arrived(last),
-        evaluations=searched * (len(ROUNDS) * n),
+        evaluations=evals,
         floor=floor,
     )
