@@ -1,5 +1,6 @@
 """Where a solve's time goes: each stage of the docking program (``motojax.solver.stages``) compiled
-on its own and timed, vmapped over B problems as ``solve_batch`` runs them.
+on its own and timed: one problem unbatched, as a CPU solve runs it, or B problems vmapped, as an
+accelerator's pass runs them (a CPU runs a batch one problem after another).
 
 Stages, in the solver's order: ``anneal`` (the annealer on the coarse field, its periodic local
 search included), ``anneal_step`` (one annealing step of num_chains x proposals_per_chain
@@ -33,11 +34,12 @@ GPU_SIZES = (1024,)
 QUICK_SIZES = (1, 2)
 
 
-def stage_functions(robot, static) -> dict[str, Any]:
-    """Per-problem stage functions, vmapped over (keys, problems[, inputs]) and jitted: the
-    solver's own stages, called as ``stages.dock_one`` calls them, on the field window that
-    ``solve_batch`` cuts around the targets (an argument shared by the batch, as in a solve,
-    not a constant folded into the program)."""
+def stage_functions(robot, static, alone: bool) -> dict[str, Any]:
+    """Per-problem stage functions, jitted, vmapped over (keys, problems[, inputs]) unless
+    ``alone`` (one problem unbatched, as a CPU solve runs it: its conditional stages really
+    branch): the solver's own stages, called as ``stages.dock_one`` calls them, on the field
+    window that ``solve_batch`` cuts around the targets (an argument shared by the batch, as in
+    a solve, not a constant folded into the program)."""
 
     def annealer(cfg):
         def run(k, fld, p):
@@ -74,6 +76,8 @@ def stage_functions(robot, static) -> dict[str, Any]:
     fns["verdict"] = verdict
 
     def batched(fn):  # the field is the argument after the key, or the first
+        if alone:
+            return jax.jit(fn)
         first = next(iter(inspect.signature(fn).parameters))
         axes = (0, None) if first == "k" else (None,)
         n = len(inspect.signature(fn).parameters)
@@ -90,9 +94,11 @@ def measure(robot, config, scene, targets, repeats: int) -> list[dict[str, Any]]
     window = build.fields(robot, scene, targets, config)
     fld = jax.device_put(batching.as_default_float(window))
     problems = [build.inputs(robot, config, t, robot.home(), 0, None, fld=window) for t in targets]
-    p = jax.device_put(batching.as_default_float(build.stack(problems)))
+    alone = len(targets) == 1
+    p = jax.device_put(batching.as_default_float(problems[0] if alone else build.stack(problems)))
     keys = jax.vmap(jax.random.key)(jnp.arange(len(targets), dtype=jnp.uint32))
-    fns = stage_functions(robot, static)
+    keys = keys[0] if alone else keys
+    fns = stage_functions(robot, static, alone)
     res = fns["anneal"](keys, fld, p)
     q = fns["polish"](fld, p, res)
     goal = fns.pop("verdict")(fld, p, res, q).q  # the trajectory drives to the judged answer
