@@ -105,6 +105,22 @@ def _surface_points(model, geoms: np.ndarray, n: int, seed: int):
     )
 
 
+def covering_radius(model, geom_idx: np.ndarray, local: np.ndarray, seed: int) -> float:
+    """(m) the farthest any point of a geom's surface lies from that geom's nearest chosen point
+    (``local`` (n, 3) in the frames of geoms ``geom_idx`` (n,)): over the mesh's vertices (the
+    corners, where the largest gaps are) and a dense surface sample of each geom."""
+    import trimesh
+    from scipy.spatial import cKDTree
+
+    worst = 0.0
+    for k, g in enumerate(np.unique(geom_idx)):
+        mesh = _geom_mesh(model, int(g))
+        dense, _ = trimesh.sample.sample_surface(mesh, 8192, seed=seed * 1000 + k)
+        probe = np.concatenate([np.asarray(dense), np.asarray(mesh.vertices)])
+        worst = max(worst, float(cKDTree(local[geom_idx == g]).query(probe)[0].max()))
+    return worst
+
+
 def _allocate(area: np.ndarray, n: int) -> np.ndarray:
     """Split n points over geoms by area (largest remainder), at least one per geom if n allows."""
     share = area / area.sum() * n

@@ -39,6 +39,7 @@ from motojax._geometry import (
     _collision_geoms,
     _surface_points,
     _verdict_geometry,
+    covering_radius,
 )
 from motojax._mjcf import (
     _arm_groups,
@@ -396,6 +397,12 @@ class Robot:
             return fk.transform_points(pos, rot, self.check_segments)
 
         return _batched(one, q)
+
+    @cached_property
+    def check_cover(self) -> float:
+        """(m) how far a point of the robot's surface may lie from its nearest check point: a
+        pose whose check points clear the scene by ``d`` clears it by ``d - check_cover``."""
+        return covering_radius(self.model, self.check_geom, self.check_local, seed=2)
 
     def verdict_geometry(self, voxel_size: float) -> VerdictGeometry:
         """The verdict's check spheres for a field of ``voxel_size`` (m), built once per size."""

@@ -266,3 +266,22 @@ def test_the_tuck_keyframe_is_the_driving_arm(stretch):
     for r, want in ((robot, [0.2, 0.0, 0.4]), (stretch, stretch.home()[3:])):
         p = build.inputs(r, CONFIG, TARGET, r.home(), 0, None, fld=fld)
         np.testing.assert_allclose(p.tuck, want, atol=1e-6)
+
+
+def test_every_surface_point_lies_within_check_cover_of_a_check_point(stretch):
+    """The bound the waypoint search uses to skip the verdict: a fresh dense sample of each
+    collision geom's surface (trimesh, another seed) against that geom's check points."""
+    import trimesh
+    from scipy.spatial import cKDTree
+
+    from motojax._geometry import _geom_mesh
+
+    worst = 0.0
+    for g in stretch.collision_geoms:
+        mine = stretch.check_local[stretch.check_geom == g]
+        if not len(mine):
+            continue
+        dense, _ = trimesh.sample.sample_surface(_geom_mesh(stretch.model, int(g)), 20000, seed=7)
+        worst = max(worst, float(cKDTree(mine).query(np.asarray(dense))[0].max()))
+    assert 0.005 < stretch.check_cover < 0.1
+    assert worst <= stretch.check_cover + 0.002, (worst, stretch.check_cover)

@@ -64,7 +64,9 @@ class Drive(NamedTuple):
     """Algorithm 1's answer: the waypoints and what is known of them."""
 
     waypoints: jax.Array  # (T+1, dof) from the start to the goal (when reached)
-    clearance: jax.Array  # (T+1,) by the verdict's geometry, at each and along the move to it
+    # (T+1,) at each and along the move to it: the verdict's, or where the check points clear by
+    # more than their spacing, the lower bound that gives (``Robot.check_cover``)
+    clearance: jax.Array
     inside: jax.Array  # (T+1,) whether the robot lies inside the field window (checked)
     reached: jax.Array  # () the last waypoint is the goal
     evaluations: jax.Array  # () objective evaluations spent
@@ -229,7 +231,16 @@ def trajectory(robot: Robot, static: Static, key, fld, p: Inputs, goal):
         forced = jnp.where(stalled == 0, prev + scale * to_sub, alone)
         pick = jax.lax.cond(near, lambda: forced, explore)
         way = prev + jnp.asarray(BETWEEN, prev.dtype)[:, None] * delta(prev, pick)
-        pick_clear = jnp.min(verdict_clearances(robot, static, fld, p, way))
+        # Where the check points clear the scene by more than their spacing, so does the
+        # surface, and that bound is the move's clearance; closer, the verdict's geometry
+        # judges (a real branch when one problem runs alone).
+        cover = robot.check_cover + CHECK_MARGIN
+        dense = jnp.min(clearances(robot, fld, p, way))
+        pick_clear = jax.lax.cond(
+            dense >= p.min_clearance + cover,
+            lambda: dense - cover,
+            lambda: jnp.min(verdict_clearances(robot, static, fld, p, way)),
+        )
         stay = (pick_clear < p.min_clearance) & (prev_clear >= p.min_clearance)
         spent = jnp.where(near, 0, len(ROUNDS) * n)  # objective evaluations
         return jnp.where(stay, prev, pick), jnp.where(stay, prev_clear, pick_clear), spent
