@@ -224,6 +224,7 @@ def trajectory(robot: Robot, static: Static, key, fld, p: Inputs, goal):
         # runs alone (a CPU pass): then no proposals are searched there.
         to_sub = delta(prev, sub)
         near = jnp.all(jnp.abs(to_sub) <= p.step) | (phase == 1)
+        near = near & (stalled <= prev.shape[0])  # every joint refused: the proposals again
         scale = jnp.minimum(1.0, jnp.min(p.step / jnp.maximum(jnp.abs(to_sub), 1e-9)))
         order = jnp.argsort(-jnp.abs(to_sub) / p.step)
         one = order[(stalled.astype(jnp.int32) - 1) % prev.shape[0]]
