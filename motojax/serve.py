@@ -385,7 +385,7 @@ def _api_class():
                 self._info = asyncio.ensure_future(self.solver.info.remote())
             try:
                 return await asyncio.shield(self._info)
-            except BaseException:
+            except Exception:  # not a cancelled request: the shared call goes on for the others
                 self._info = None  # a refused or lost call is asked again by the next request
                 raise
 
