@@ -17,7 +17,6 @@ The problems are those of ``benchmarks.solve_batch`` (counter_wall seed 0, jitte
 from __future__ import annotations
 
 import dataclasses
-import inspect
 from collections.abc import Sequence
 from typing import Any
 
@@ -75,15 +74,14 @@ def stage_functions(robot, static, alone: bool) -> dict[str, Any]:
     fns |= {"trajectory": trajectory, "total": total}
     fns["verdict"] = verdict
 
-    def batched(fn):  # the field is the argument after the key, or the first
-        if alone:
-            return jax.jit(fn)
-        first = next(iter(inspect.signature(fn).parameters))
-        axes = (0, None) if first == "k" else (None,)
-        n = len(inspect.signature(fn).parameters)
-        return jax.jit(jax.vmap(fn, in_axes=axes + (0,) * (n - len(axes))))
+    keyed = (0, None, 0)  # (key, field, problem): the field is shared by the batch
+    axes = {"polish": (None, 0, 0), "repair": (None, 0, 0, 0), "verdict": (None, 0, 0, 0)}
+    axes["trajectory"] = (*keyed, 0)
 
-    return {name: batched(fn) for name, fn in fns.items()}
+    def batched(name, fn):
+        return jax.jit(fn if alone else jax.vmap(fn, in_axes=axes.get(name, keyed)))
+
+    return {name: batched(name, fn) for name, fn in fns.items()}
 
 
 def measure(robot, config, scene, targets, repeats: int) -> list[dict[str, Any]]:

@@ -227,7 +227,7 @@ def trajectory(robot: Robot, static: Static, key, fld, p: Inputs, goal):
         near = near & (stalled <= prev.shape[0])  # every joint refused: the proposals again
         scale = jnp.minimum(1.0, jnp.min(p.step / jnp.maximum(jnp.abs(to_sub), 1e-9)))
         order = jnp.argsort(-jnp.abs(to_sub) / p.step)
-        one = order[(stalled.astype(jnp.int32) - 1) % prev.shape[0]]
+        one = order[jnp.clip(stalled.astype(jnp.int32) - 1, 0, prev.shape[0] - 1)]
         alone = prev.at[one].add(jnp.clip(to_sub[one], -p.step[one], p.step[one]))
         forced = jnp.where(stalled == 0, prev + scale * to_sub, alone)
         pick = jax.lax.cond(near, lambda: forced, explore)
