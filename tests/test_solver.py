@@ -318,3 +318,30 @@ def test_bad_start_and_targets(stretch, family_scenes):
 def test_bad_config(kwargs, match):
     with pytest.raises(ValueError, match=match):
         mj.SolverConfig(**kwargs)
+
+
+def test_a_feasible_chain_end_answers_when_the_best_pose_misses(stretch, config):
+    """cluttered_table seed 5, box1_top: the pose the coarse query points rank first holds the
+    gripper body 1.8-1.9 cm from the box while other annealing chains end clear of it; the
+    answer is a feasible chain end (no retry), and the reference verdict (MuJoCo C
+    kinematics, exact distances to the cloud) agrees within the verdict's stated accuracy
+    (clearance at most voxel_size / 2 + 2 mm above the exact one)."""
+    from benchmarks import reference
+
+    voxel = 0.02
+    ps = scenes.generate("cluttered_table", 5)
+    scene = mj.Scene.from_points(ps.points, voxel_size=voxel, bounds=BOUNDS)
+    target = ps.targets[list(ps.target_names).index("box1_top")]
+    once = dataclasses.replace(config, retries=0)
+    judge = reference.Judge(
+        stretch,
+        ps.points,
+        target,
+        min_clearance=config.min_clearance - voxel / 2 - 0.002,
+        contact_radius=config.contact_radius,
+    )
+    for seed in (0, 1):
+        res = mj.solve(stretch, scene, mj.DockingProblem(target), once, seed=seed)
+        assert res.feasible, (seed, res.reason)
+        ref = judge(res.q)
+        assert ref["feasible"], (seed, ref["reason"])

@@ -22,6 +22,10 @@ from motojax.scene import Scene
 from motojax.solver import touch
 from motojax.solver.inputs import Inputs, Static
 
+# Chain ends judged at least, whatever the alternatives asked: the answer falls back on the
+# cheapest feasible one when the best pose and its repair both miss the verdict.
+FALLBACK_CHAINS = 4
+
 
 def static_settings(robot: Robot, config: SolverConfig, extra_terms) -> Static:
     """The hashable settings that fix the compiled program for ``config`` and user terms."""
@@ -29,7 +33,7 @@ def static_settings(robot: Robot, config: SolverConfig, extra_terms) -> Static:
         anneal=config.anneal,
         trajectory_steps=config.trajectory_steps,
         waypoint_proposals=config.waypoint_proposals,
-        alternatives=min(2 * config.alternatives, config.num_chains),
+        alternatives=min(max(2 * config.alternatives, FALLBACK_CHAINS), config.num_chains),
         polish_steps=config.polish_steps,
         polish_lr=config.polish_lr,
         repair_steps=config.repair_steps,

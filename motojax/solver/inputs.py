@@ -70,7 +70,7 @@ class Static:
     anneal: AnnealConfig
     trajectory_steps: int
     waypoint_proposals: int
-    alternatives: int
+    alternatives: int  # chain ends judged (the alternatives, and the fallback answers)
     polish_steps: int
     polish_lr: float
     repair_steps: int

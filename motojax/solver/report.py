@@ -47,7 +47,7 @@ def result(robot, config: SolverConfig, out: Answer, i: int, arm: int, target, s
         trajectory_note=note,
     )
     res.trajectory_time = timing.timestamps(res.trajectory, config)
-    if pick.chains is not None:
+    if pick.chains is not None and config.alternatives:
         res.alternatives = alternatives(robot, config, pick.chains, arm, target, res)
     return res
 

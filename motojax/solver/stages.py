@@ -162,16 +162,23 @@ def repair(robot: Robot, static: Static, fld, p: Inputs, answer: Answer):
 def judge(robot: Robot, static: Static, fld, p: Inputs, answer: Answer, fixed, res):
     """The verdicts of the repaired pose ``fixed`` and of the best other annealing chains, in
     one vmapped ``verify`` (each call site compiles its own copy of the verdict). Returns the
-    answer (the repaired one where only it is feasible) and the chains' answers (None when the
-    config asks for no alternatives; the host keeps the feasible, distinct ones)."""
+    answer and the chains' answers (None when no chain is judged; the host keeps the feasible,
+    distinct ones as alternatives). The answer is the best pose where it is feasible, else
+    its repair where that is, else the cheapest feasible chain end: the optimiser's coarse
+    query points can rank a pose first whose exact geometry misses the verdict."""
     _, idx = jax.lax.top_k(-res.chains_f, static.alternatives)
     poses = jnp.concatenate([fixed[None], _wrap_yaw(res.chains_x[idx])])
     judged = jax.vmap(lambda qi: verify(robot, static, fld, p, qi))(poses)
-    repaired = jax.tree.map(lambda a: a[0], judged)
-    answer = jax.tree.map(
-        partial(jnp.where, repaired.feasible & ~answer.feasible), repaired, answer
-    )
-    chains = jax.tree.map(lambda a: a[1:], judged) if static.alternatives else None
+
+    def take(use, other, a):
+        return jax.tree.map(partial(jnp.where, use & ~a.feasible), other, a)
+
+    answer = take(judged.feasible[0], jax.tree.map(lambda a: a[0], judged), answer)
+    if not static.alternatives:
+        return answer, None
+    chains = jax.tree.map(lambda a: a[1:], judged)
+    best = jnp.argmin(jnp.where(chains.feasible, chains.cost, jnp.inf))
+    answer = take(chains.feasible[best], jax.tree.map(lambda a: a[best], chains), answer)
     return answer, chains
 
 

@@ -45,6 +45,7 @@ from motojax.solver.objective import (
 # Waypoint proposals per step that get the dense check points' clearance (the rest are ranked
 # by the objective only; the verdict judges the one picked).
 DENSE_WAYPOINTS = 8
+FIRST_CHECKED = 1  # of them (the best by score) checked first; the rest only when none is clear
 # Proposal spread per round, in step boxes: wide, narrower, then the local refinement.
 ROUNDS = (0.5, 0.2, 0.05)
 # Headings of the deterministic base proposals: one step along each, descending the way.
@@ -208,14 +209,25 @@ def trajectory(robot: Robot, static: Static, key, fld, p: Inputs, goal):
             xs = (jnp.asarray(ROUNDS, prev.dtype), temps, keys, jnp.arange(len(ROUNDS)) == 0)
             (_, _, elite, elite_f), _ = jax.lax.scan(round_, init, xs)
             # The best few get the check points' clearance at them and half way there (with a
-            # margin for the points' spacing); staying put ranks last among the clear ones.
+            # margin for the points' spacing); staying put ranks last among the clear ones. The
+            # pick is the first clear one by score, so the rest are checked only when none of
+            # the first FIRST_CHECKED is (a real branch when one problem runs alone).
             elite = elite.at[-1].set(prev)
             elite_f = elite_f.at[-1].set(STAY)
-            ends = jnp.stack([elite, prev + 0.5 * delta(prev, elite)])
-            short = (
-                p.min_clearance + CHECK_MARGIN - jnp.min(clearances(robot, fld, p, ends), (0, 2))
+
+            def short(e):
+                ends = jnp.stack([e, prev + 0.5 * delta(prev, e)])
+                clear = jnp.min(clearances(robot, fld, p, ends), (0, 2))
+                return p.min_clearance + CHECK_MARGIN - clear
+
+            head = short(elite[:FIRST_CHECKED])
+            rest = jax.lax.cond(
+                jnp.any(head <= 0),
+                lambda: jnp.full(DENSE_WAYPOINTS - FIRST_CHECKED, jnp.inf, prev.dtype),
+                lambda: short(elite[FIRST_CHECKED:]),
             )
-            return elite[jnp.argmin(jnp.where(short <= 0, elite_f, 2 * STAY + short))]
+            gap = jnp.concatenate([head, rest])
+            return elite[jnp.argmin(jnp.where(gap <= 0, elite_f, 2 * STAY + gap))]
 
         # Within one step of the stand-off, and on the way in, the pick is the straight step on;
         # after each refused try one joint alone moves on (the one with most of its step left
