@@ -20,9 +20,10 @@ import motojax as mj
 from benchmarks import common
 
 GPU_SIZES = (1, 1024, 4096)  # B = 1: a single solve (the same program as ``mj.solve``)
-# B also timed as one vmapped pass, against the default passes (a GPU's 256 problems, a CPU's
-# one problem per pass; not in --quick runs)
-ONE_PASS_B = {"gpu": 1024, "cpu": 16}
+# B also timed at other pass sizes than the default (problems vmapped per pass), the evidence
+# for the default of ``motojax.solver.batching`` (not in --quick runs)
+SWEEP_B = {"gpu": 1024, "cpu": 16}
+SWEEP_PER_PASS = {"gpu": (128, 256, 512, 1024), "cpu": (16,)}
 
 
 def _targets(n: int) -> tuple[mj.Scene, np.ndarray]:
@@ -89,13 +90,16 @@ def main(argv: Sequence[str] | None = None) -> dict:
         except MemoryError as err:  # the solver's own clear error: record it and stop
             rows.append({"B": b, "error": str(err)})
             break
-    one_b = ONE_PASS_B.get(jax.default_backend())
-    if not args.quick and any(r.get("B") == one_b for r in rows):  # the same B, one pass
-        one_pass = dataclasses.replace(config, problems_per_pass=one_b)
+    one_b = SWEEP_B.get(jax.default_backend())
+    done = {r.get("per_pass") for r in rows if r.get("B") == one_b}
+    for per_pass in () if args.quick or not done else SWEEP_PER_PASS[jax.default_backend()]:
+        if per_pass in done:
+            continue
+        other = dataclasses.replace(config, problems_per_pass=per_pass)
         try:
-            rows.append(_time_batch(robot, scene, targets[:one_b], one_pass))
+            rows.append(_time_batch(robot, scene, targets[:one_b], other))
         except MemoryError as err:
-            rows.append({"B": one_b, "per_pass": one_b, "error": str(err)})
+            rows.append({"B": one_b, "per_pass": per_pass, "error": str(err)})
     rows, refused = [r for r in rows if "error" not in r], [r for r in rows if "error" in r]
     largest = max(rows, key=lambda r: r["B"])
     summary = {"largest_B": largest["B"], "seconds_largest_B": largest["seconds_median"]}

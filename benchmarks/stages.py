@@ -7,7 +7,9 @@ search included), ``anneal_step`` (one annealing step of num_chains x proposals_
 proposals: the anneal's time at ``max_steps`` 1 and 5, differenced), ``polish`` (the two-step-size
 descent from the best chains), ``repair`` (the verdict on the dense check points, and the
 descent on the criteria), ``trajectory`` (Algorithm 1's waypoints) and ``total`` (the whole
-``dock_one``, as the solver runs it). The shares are stage time over ``total``.
+``dock_one``, as the solver runs it). The shares are stage time over ``total``. B = 1 rows are
+medians over ``ALONE`` problems solved one at a time (``share_max``: the largest of their
+shares); B > 1 rows time one batch.
 
     python -m benchmarks.stages [--quick] [--out DIR]
 
@@ -31,6 +33,7 @@ from motojax.solver import batching, build, objective, stages
 CPU_SIZES = (1, 8)
 GPU_SIZES = (1024,)
 QUICK_SIZES = (1, 2)
+ALONE = 8  # problems timed one at a time for B = 1 (the medians are reported)
 
 
 def stage_functions(robot, static, alone: bool) -> dict[str, Any]:
@@ -84,11 +87,9 @@ def stage_functions(robot, static, alone: bool) -> dict[str, Any]:
     return {name: batched(name, fn) for name, fn in fns.items()}
 
 
-def measure(robot, config, scene, targets, repeats: int) -> list[dict[str, Any]]:
-    """One row per stage for these B problems."""
-    static = build.static_settings(robot, config, None)
-    voxel = float(scene.field.voxel_size)
-    static = dataclasses.replace(static, voxel=voxel, coarsen=objective.coarsen_factor(voxel))
+def measure(robot, config, static, fns, scene, targets, repeats: int) -> dict[str, float]:
+    """Seconds per stage for these B problems (``fns`` from ``stage_functions``: unbatched for
+    one problem, vmapped for several), and the annealing steps they took on average."""
     window = build.fields(robot, scene, targets, config)
     fld = jax.device_put(batching.as_default_float(window))
     problems = [build.inputs(robot, config, t, robot.home(), 0, None, fld=window) for t in targets]
@@ -96,10 +97,9 @@ def measure(robot, config, scene, targets, repeats: int) -> list[dict[str, Any]]
     p = jax.device_put(batching.as_default_float(problems[0] if alone else build.stack(problems)))
     keys = jax.vmap(jax.random.key)(jnp.arange(len(targets), dtype=jnp.uint32))
     keys = keys[0] if alone else keys
-    fns = stage_functions(robot, static, alone)
     res = fns["anneal"](keys, fld, p)
     q = fns["polish"](fld, p, res)
-    goal = fns.pop("verdict")(fld, p, res, q).q  # the trajectory drives to the judged answer
+    goal = fns["verdict"](fld, p, res, q).q  # the trajectory drives to the judged answer
     args = {
         "anneal": (keys, fld, p),
         "anneal_1": (keys, fld, p),
@@ -110,22 +110,31 @@ def measure(robot, config, scene, targets, repeats: int) -> list[dict[str, Any]]
         "total": (keys, fld, p),
     }
     seconds = {}
-    for name, fn in fns.items():
-        seconds[name] = common.time_call(lambda fn=fn, a=args[name]: fn(*a), repeats)["median_s"]
+    for name, a in args.items():
+        fn = fns[name]
+        seconds[name] = common.time_call(lambda fn=fn, a=a: fn(*a), repeats)["median_s"]
     seconds["anneal_step"] = (seconds.pop("anneal_5") - seconds.pop("anneal_1")) / 4
-    b = len(targets)
-    steps = float(np.mean(np.asarray(res.steps)))
+    seconds["annealing_steps"] = float(np.mean(np.asarray(res.steps)))
+    return seconds
+
+
+def rows_of(config, b: int, runs: list[dict[str, float]]) -> list[dict[str, Any]]:
+    """One row per stage: the median over ``runs`` (problems solved one at a time, or one
+    batch of B) of its seconds, and its share of the median total."""
+    median = {k: float(np.median([r[k] for r in runs])) for k in runs[0]}
     rows = []
     for name in ("anneal", "anneal_step", "polish", "repair", "trajectory", "total"):
         rows.append(
             {
                 "B": b,
+                "problems": len(runs) * b,
                 "stage": name,
-                "seconds": seconds[name],
-                "share": seconds[name] / seconds["total"],
-                "annealing_steps_mean": steps if name == "anneal" else None,
+                "seconds": median[name],
+                "share": median[name] / median["total"],
+                "share_max": max(r[name] / r["total"] for r in runs),
+                "annealing_steps_mean": median["annealing_steps"] if name == "anneal" else None,
                 "proposals_per_s": (
-                    b * config.num_chains * config.proposals_per_chain / seconds[name]
+                    b * config.num_chains * config.proposals_per_chain / median[name]
                     if name == "anneal_step"
                     else None
                 ),
@@ -141,14 +150,27 @@ def main(argv: Sequence[str] | None = None) -> dict:
     config = common.solver_config(args.quick)
     robot = common.robot("stretch")
     scene, targets = solve_batch_bench._targets(max(sizes))
+    static = build.static_settings(robot, config, None)
+    voxel = float(scene.field.voxel_size)
+    static = dataclasses.replace(static, voxel=voxel, coarsen=objective.coarsen_factor(voxel))
+    repeats = 3 if args.quick or gpu else 5
     rows = []
     for b in common.progress(sizes, "stages batch sizes"):
-        rows += measure(robot, config, scene, targets[:b], repeats=3 if args.quick or gpu else 5)
+        fns = stage_functions(robot, static, alone=b == 1)
+        # B = 1: several problems one at a time, as a CPU solves them; else one batch
+        batches = [[t] for t in targets[:ALONE]] if b == 1 else [targets[:b]]
+        runs = [measure(robot, config, static, fns, scene, t, repeats) for t in batches]
+        rows += rows_of(config, b, runs)
     summary = {}
     for r in rows:
         summary[f"{r['stage']}_share_B{r['B']}"] = r["share"]
         summary[f"{r['stage']}_seconds_B{r['B']}"] = r["seconds"]
-    config_dict = {"sizes": list(sizes), "solver": repr(config), "scene": "counter_wall seed 0"}
+    config_dict = {
+        "sizes": list(sizes),
+        "alone": ALONE,
+        "solver": repr(config),
+        "scene": "counter_wall seed 0",
+    }
     return common.write_results("stages", args, config_dict, rows, summary)
 
 

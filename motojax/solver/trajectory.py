@@ -109,7 +109,7 @@ def stand_off(robot: Robot, fld, p: Inputs, goal) -> jax.Array:
 @jax.named_scope("trajectory")
 def trajectory(robot: Robot, static: Static, key, fld, p: Inputs, goal):
     """Waypoints from ``p.start`` to the docking pose ``goal`` (dof,), Algorithm 1; each
-    waypoint's clearance is the verdict's, at it and at ``BETWEEN`` of the move to it.
+    waypoint's clearance is judged at it and at ``BETWEEN`` of the move to it (``Drive``).
 
     Returns a ``Drive``."""
     w = p.params.weights
@@ -244,19 +244,22 @@ def trajectory(robot: Robot, static: Static, key, fld, p: Inputs, goal):
         forced = jnp.where(stalled == 0, prev + scale * to_sub, alone)
         pick = jax.lax.cond(near, lambda: forced, explore)
         way = prev + jnp.asarray(BETWEEN, prev.dtype)[:, None] * delta(prev, pick)
-        # Where the check points clear the scene by more than their spacing, so does the
-        # surface, and that bound is the move's clearance; closer, the verdict's geometry
-        # judges (a real branch when one problem runs alone).
-        cover = robot.check_cover + CHECK_MARGIN
-        dense = jnp.min(clearances(robot, fld, p, way))
-        pick_clear = jax.lax.cond(
-            dense >= p.min_clearance + cover,
-            lambda: dense - cover,
-            lambda: jnp.min(verdict_clearances(robot, static, fld, p, way)),
-        )
+        pick_clear = clearance(way)
         stay = (pick_clear < p.min_clearance) & (prev_clear >= p.min_clearance)
         spent = jnp.where(near, 0, len(ROUNDS) * n)  # objective evaluations
         return jnp.where(stay, prev, pick), jnp.where(stay, prev_clear, pick_clear), spent
+
+    def clearance(qs):
+        """() the clearance of configurations ``qs`` (k, dof): where the check points clear the
+        scene by more than their spacing, so does the surface, and that bound is it; closer,
+        the verdict's geometry judges (a real branch when one problem runs alone)."""
+        cover = robot.check_cover + CHECK_MARGIN
+        dense = jnp.min(clearances(robot, fld, p, qs))
+        return jax.lax.cond(
+            dense >= p.min_clearance + cover,
+            lambda: dense - cover,
+            lambda: jnp.min(verdict_clearances(robot, static, fld, p, qs)),
+        )
 
     def arrived(q):
         return jnp.all(jnp.abs(delta(q, goal)) <= 1e-5)
@@ -273,7 +276,7 @@ def trajectory(robot: Robot, static: Static, key, fld, p: Inputs, goal):
     # already there keep their state)
     steps = static.trajectory_steps
     keys = jax.random.split(key, steps)
-    start_clear = jnp.min(verdict_clearances(robot, static, fld, p, p.start))
+    start_clear = clearance(p.start[None])
     init = (
         jnp.int32(0),
         p.start,
