@@ -43,6 +43,8 @@ def stage_functions(robot, static, alone: bool) -> dict[str, Any]:
     window that ``solve_batch`` cuts around the targets (an argument shared by the batch, as in
     a solve, not a constant folded into the program)."""
 
+    static = dataclasses.replace(static, alone=alone)
+
     def annealer(cfg):
         def run(k, fld, p):
             _, coarse_fn = objective.scorers(robot, static, fld, p)

@@ -40,7 +40,7 @@ def dock_many(robot: Robot, static: Static, seeds, fld, problems: Inputs) -> Ans
 
     def many(seeds, fld, problems):
         keys = jax.vmap(jax.random.key)(seeds)
-        one = partial(dock_one, robot, static)
+        one = partial(dock_one, robot, dataclasses.replace(static, alone=False))
         return jax.vmap(one, in_axes=(0, 0 if batched else None, 0))(keys, fld, problems)
 
     def alone(xs):  # one problem unbatched: its conditional stages really branch

@@ -8,9 +8,11 @@ everything that fixes shapes or loop lengths is a field of the hashable ``Static
 from __future__ import annotations
 
 from dataclasses import dataclass
+from functools import partial
 from typing import Any, NamedTuple
 
 import jax
+import jax.numpy as jnp
 
 from motojax.anneal import AnnealConfig
 from motojax.kernels import costs
@@ -81,3 +83,14 @@ class Static:
     voxel: float = 0.02  # the field's voxel size (m): fixes the verdict's check spheres
     coarsen: int = 1  # the annealer reads every coarsen-th voxel of the field
     per_pass: int = 0  # problems per pass of solve_batch (0 = all in one)
+    alone: bool = True  # the program runs one problem unbatched (False: under ``vmap``)
+
+
+def branch(static: Static, pred, true_fn, false_fn):
+    """``lax.cond(pred, true_fn, false_fn)`` where one problem runs alone: a real branch. In a
+    vmapped batch, both sides and each problem takes its own: what a batched cond turns into
+    anyway, but XLA ran the cond's form of the trajectory's step 4-5x slower than this (B = 8
+    on a CPU and 1,024 on an H200, benchmarks/results/stages-cpu.json)."""
+    if static.alone:
+        return jax.lax.cond(pred, true_fn, false_fn)
+    return jax.tree.map(partial(jnp.where, pred), true_fn(), false_fn())

@@ -22,7 +22,7 @@ from motojax.kernels import field as field_lib
 from motojax.kernels import region as region_lib
 from motojax.robot import Robot, horizontal_radius
 from motojax.solver import criteria, touch
-from motojax.solver.inputs import Answer, Inputs, Static
+from motojax.solver.inputs import Answer, Inputs, Static, branch
 from motojax.solver.objective import (
     clearances,
     coarse,
@@ -154,8 +154,7 @@ def repair(robot: Robot, static: Static, fld, p: Inputs, answer: Answer):
         )
         return _wrap_yaw(p.lower + (p.upper - p.lower) * u), evals.astype(jnp.int32)
 
-    # a real branch when one problem runs alone (a CPU pass); under vmap both sides run
-    return jax.lax.cond(answer.feasible, lambda q: (q, jnp.int32(0)), fix, answer.q)
+    return branch(static, answer.feasible, lambda: (answer.q, jnp.int32(0)), lambda: fix(answer.q))
 
 
 @jax.named_scope("judge")

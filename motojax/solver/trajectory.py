@@ -33,7 +33,7 @@ import numpy as np
 from motojax.kernels import costs
 from motojax.robot import Robot
 from motojax.solver import path
-from motojax.solver.inputs import Inputs, Static
+from motojax.solver.inputs import Inputs, Static, branch
 from motojax.solver.objective import (
     clearances,
     coarse,
@@ -211,7 +211,7 @@ def trajectory(robot: Robot, static: Static, key, fld, p: Inputs, goal):
             # The best few get the check points' clearance at them and half way there (with a
             # margin for the points' spacing); staying put ranks last among the clear ones. The
             # pick is the first clear one by score, so the rest are checked only when none of
-            # the first FIRST_CHECKED is (a real branch when one problem runs alone).
+            # the first FIRST_CHECKED is (``branch``).
             elite = elite.at[-1].set(prev)
             elite_f = elite_f.at[-1].set(STAY)
 
@@ -221,7 +221,8 @@ def trajectory(robot: Robot, static: Static, key, fld, p: Inputs, goal):
                 return p.min_clearance + CHECK_MARGIN - clear
 
             head = short(elite[:FIRST_CHECKED])
-            rest = jax.lax.cond(
+            rest = branch(
+                static,
                 jnp.any(head <= 0),
                 lambda: jnp.full(DENSE_WAYPOINTS - FIRST_CHECKED, jnp.inf, prev.dtype),
                 lambda: short(elite[FIRST_CHECKED:]),
@@ -232,8 +233,8 @@ def trajectory(robot: Robot, static: Static, key, fld, p: Inputs, goal):
         # Within one step of the stand-off, and on the way in, the pick is the straight step on;
         # after each refused try one joint alone moves on (the one with most of its step left
         # first, the next after another refusal): where the straight move sweeps the arm into
-        # the scene, turning first and lifting after may not. A real branch when one problem
-        # runs alone (a CPU pass): then no proposals are searched there.
+        # the scene, turning first and lifting after may not. Where one problem runs alone, no
+        # proposals are searched there (``branch``).
         to_sub = delta(prev, sub)
         near = jnp.all(jnp.abs(to_sub) <= p.step) | (phase == 1)
         near = near & (stalled <= prev.shape[0])  # every joint refused: the proposals again
@@ -242,7 +243,7 @@ def trajectory(robot: Robot, static: Static, key, fld, p: Inputs, goal):
         one = order[jnp.clip(stalled.astype(jnp.int32) - 1, 0, prev.shape[0] - 1)]
         alone = prev.at[one].add(jnp.clip(to_sub[one], -p.step[one], p.step[one]))
         forced = jnp.where(stalled == 0, prev + scale * to_sub, alone)
-        pick = jax.lax.cond(near, lambda: forced, explore)
+        pick = branch(static, near, lambda: forced, explore)
         way = prev + jnp.asarray(BETWEEN, prev.dtype)[:, None] * delta(prev, pick)
         pick_clear = clearance(way)
         stay = (pick_clear < p.min_clearance) & (prev_clear >= p.min_clearance)
@@ -252,10 +253,11 @@ def trajectory(robot: Robot, static: Static, key, fld, p: Inputs, goal):
     def clearance(qs):
         """() the clearance of configurations ``qs`` (k, dof): where the check points clear the
         scene by more than their spacing, so does the surface, and that bound is it; closer,
-        the verdict's geometry judges (a real branch when one problem runs alone)."""
+        the verdict's geometry judges (``branch``)."""
         cover = robot.check_cover + CHECK_MARGIN
         dense = jnp.min(clearances(robot, fld, p, qs))
-        return jax.lax.cond(
+        return branch(
+            static,
             dense >= p.min_clearance + cover,
             lambda: dense - cover,
             lambda: jnp.min(verdict_clearances(robot, static, fld, p, qs)),
