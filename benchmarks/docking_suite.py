@@ -6,7 +6,9 @@ home at the origin. A problem succeeds when the answer is geometrically valid
 (``result.feasible``: reach error <= reach_tol, clearance of the exact geometry >= min_clearance,
 arm radius within [r_min, r_max]), as judged by the solver's own verification for both methods.
 Where ``benchmarks.oracle`` has labelled the problems (``oracle-<backend>.json`` beside the
-results), the summary also gives the solvable fraction and each method's success on them. A scene's
+results), the summary also gives the solvable fraction and each method's success on them, and
+on the problems shown solvable (the oracle's, and those either method answered feasibly: a
+feasible answer is a witness the oracle's sampling may have missed). A scene's
 targets go in calls of ``PAD`` (one call for scenes of up to 4 targets, two for 5), padded with
 repeats of the last target (not scored), so every call has one shape and one program.
 
@@ -167,9 +169,19 @@ def summarize(problems: list[dict[str, Any]], compile_s: float) -> dict[str, Any
     out |= paths.path_summary(problems, "motojax_success")
     out["labelled"] = len(labelled)
     out["solvable"] = len(solvable) / len(labelled) if labelled else None
+    # A feasible answer of either method witnesses a solvable problem the oracle's sampling
+    # may have missed: "shown" counts those with the oracle's solvable ones.
+    shown = [p for p in labelled if p["solvable"] or p["motojax_success"] or p["naive_success"]]
+    out["solvable_count"] = len(solvable)
+    out["solvable_shown_count"] = len(shown)
+    out["solved_not_oracle_solvable"] = sum(p["motojax_success"] for p in labelled) - sum(
+        p["motojax_success"] for p in solvable
+    )
     for who in ("motojax", "naive"):
         hits = sum(p[f"{who}_success"] for p in solvable)
         out[f"success_{who}_of_solvable"] = hits / len(solvable) if solvable else None
+        hits = sum(p[f"{who}_success"] for p in shown)
+        out[f"success_{who}_of_solvable_shown"] = hits / len(shown) if shown else None
     return out
 
 
