@@ -9,7 +9,8 @@ descent from the best chains), ``repair`` (the verdict on the dense check points
 descent on the criteria), ``trajectory`` (Algorithm 1's waypoints) and ``total`` (the whole
 ``dock_one``, as the solver runs it). The shares are stage time over ``total``. B = 1 rows are
 medians over ``ALONE`` problems solved one at a time (``share_max``: the largest of their
-shares); B > 1 rows time one batch.
+shares), and the ``mj.solve`` row the median wall time of a warm ``mj.solve`` of each (what a
+user waits for: host work and retries included); B > 1 rows time one batch.
 
     python -m benchmarks.stages [--quick] [--out DIR]
 
@@ -19,6 +20,7 @@ The problems are those of ``benchmarks.solve_batch`` (counter_wall seed 0, jitte
 from __future__ import annotations
 
 import dataclasses
+import time
 from collections.abc import Sequence
 from typing import Any
 
@@ -26,6 +28,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
+import motojax as mj
 from benchmarks import common
 from benchmarks import solve_batch as solve_batch_bench
 from motojax.solver import batching, build, objective, stages
@@ -120,6 +123,18 @@ def measure(robot, config, static, fns, scene, targets, repeats: int) -> dict[st
     return seconds
 
 
+def solve_wall(robot, scene, target, config, repeats: int) -> float:
+    """Median wall seconds of a warm ``mj.solve`` of one problem (seeds 0, 1, ...)."""
+    problem = mj.DockingProblem(target)
+    mj.solve(robot, scene, problem, config, verbose=False)
+    times = []
+    for seed in range(repeats):
+        t0 = time.perf_counter()
+        mj.solve(robot, scene, problem, config, seed=seed, verbose=False)
+        times.append(time.perf_counter() - t0)
+    return float(np.median(times))
+
+
 def rows_of(config, b: int, runs: list[dict[str, float]]) -> list[dict[str, Any]]:
     """One row per stage: the median over ``runs`` (problems solved one at a time, or one
     batch of B) of its seconds, and its share of the median total."""
@@ -163,10 +178,18 @@ def main(argv: Sequence[str] | None = None) -> dict:
         batches = [[t] for t in targets[:ALONE]] if b == 1 else [targets[:b]]
         runs = [measure(robot, config, static, fns, scene, t, repeats) for t in batches]
         rows += rows_of(config, b, runs)
+        if b == 1:  # what a user waits for: mj.solve of the same problems, host work included
+            walls = [solve_wall(robot, scene, t, config, repeats) for t in targets[:ALONE]]
+            rows.append({"B": 1, "problems": len(walls), "stage": "mj.solve"})
+            rows[-1]["seconds"] = float(np.median(walls))
     summary = {}
     for r in rows:
-        summary[f"{r['stage']}_share_B{r['B']}"] = r["share"]
+        if "share" in r:
+            summary[f"{r['stage']}_share_B{r['B']}"] = r["share"]
         summary[f"{r['stage']}_seconds_B{r['B']}"] = r["seconds"]
+    if "mj.solve_seconds_B1" in summary:
+        wall = summary["mj.solve_seconds_B1"]
+        summary["trajectory_share_of_mj_solve_B1"] = summary["trajectory_seconds_B1"] / wall
     config_dict = {
         "sizes": list(sizes),
         "alone": ALONE,
