@@ -153,8 +153,9 @@ def test_same_seed_same_answer_and_no_recompile(stretch, family_scenes, config):
 
 @pytest.mark.slow  # compiles two vmapped batch programs (the GPU's path) on the CPU: ~60 s
 def test_passes_give_the_answers_of_one_pass(stretch, family_scenes, family_results, config):
-    """solve_batch in passes of two problems (lax.map over vmapped passes) = one vmapped call.
-    On the CPU the default is a pass per problem (each stops at its own patience)."""
+    """solve_batch in passes of two problems (lax.map over vmapped passes) = one vmapped call
+    = each problem alone. On the CPU the default is a pass per problem (each stops at its own
+    patience)."""
     ps, scene = family_scenes["fridge"]
     assert len(ps.targets) > 2
     if jax.default_backend() == "cpu":
@@ -169,6 +170,11 @@ def test_passes_give_the_answers_of_one_pass(stretch, family_scenes, family_resu
     for a, b in zip(one, split, strict=True):
         np.testing.assert_array_equal(a.q, b.q)
         assert a.feasible == b.feasible and a.cost == b.cost
+    # each problem alone (real branches: lax.cond) = vmapped (both sides and a select)
+    for a, b in zip(family_results["fridge"], one, strict=True):
+        assert a.feasible == b.feasible
+        np.testing.assert_allclose(a.q, b.q, atol=1e-5)
+        np.testing.assert_allclose(a.trajectory, b.trajectory, atol=1e-5)
 
 
 @pytest.mark.parametrize(

@@ -9,11 +9,12 @@ arm unfolds in the open and slides into place. The floor is planned to the stand
 For t = 1..T a waypoint is searched in the box of ``p.step`` around the previous one: a few
 rounds of proposals around a centre that moves by annealing acceptance (a worse round best is
 taken with probability exp(-worse / temperature), the temperature falling each round), the
-proposals narrowing each round (the last is the local refinement). The best few by score get
-the dense check points' clearance at them and half way there, and the pick the verdict's at it
-and at ``BETWEEN`` of the move; when no move is clear the robot stays, and the next search
-spreads wider and weighs collisions more. Within one step of the stand-off, and on the way in,
-the pick is the straight step on, and after a refusal one joint alone moves on.
+proposals narrowing each round (the last is the local refinement). The pick is the best by
+score that the dense check points find clear at it and half way there (the best checked first,
+the next few only when it is not), judged at it and at ``BETWEEN`` of the move; when no move
+is clear the robot stays, and the next search spreads wider and weighs collisions more. Within
+one step of the stand-off, and on the way in, the pick is the straight step on, and after a
+refusal one joint alone moves on.
 Progress is measured along the navigation function, so the base follows the cheapest way around
 obstacles instead of the straight line, and counts the larger of the base's and the yaw's steps
 left, so that the robot turns where there is room rather than at the goal. The arm stays at its
