@@ -7,8 +7,9 @@ home at the origin. A problem succeeds when the answer is geometrically valid
 arm radius within [r_min, r_max]), as judged by the solver's own verification for both methods.
 Where ``benchmarks.oracle`` has labelled the problems (``oracle-<backend>.json`` beside the
 results), the summary also gives the solvable fraction and each method's success on them, and
-on the problems shown solvable (the oracle's, and those either method answered feasibly: a
-feasible answer is a witness the oracle's sampling may have missed). A scene's
+on the problems shown solvable (the oracle's, and those either method answered feasibly by the
+solver's verdict: a witness under the suite's own criterion, which may read up to voxel/2 + 2
+mm more clearance than the reference the oracle labels with). A scene's
 targets go in calls of ``PAD`` (one call for scenes of up to 4 targets, two for 5), padded with
 repeats of the last target (not scored), so every call has one shape and one program.
 
@@ -169,8 +170,9 @@ def summarize(problems: list[dict[str, Any]], compile_s: float) -> dict[str, Any
     out |= paths.path_summary(problems, "motojax_success")
     out["labelled"] = len(labelled)
     out["solvable"] = len(solvable) / len(labelled) if labelled else None
-    # A feasible answer of either method witnesses a solvable problem the oracle's sampling
-    # may have missed: "shown" counts those with the oracle's solvable ones.
+    # A feasible answer of either method (by the solver's verdict, this suite's criterion)
+    # witnesses a problem solvable under that criterion: "shown" counts those with the
+    # oracle's solvable ones (labelled by the stricter reference).
     shown = [p for p in labelled if p["solvable"] or p["motojax_success"] or p["naive_success"]]
     out["solvable_count"] = len(solvable)
     out["solvable_shown_count"] = len(shown)
