@@ -315,7 +315,7 @@ def shard(devices, seeds, fld, batch):
 def as_default_float(tree):
     """Floating leaves in JAX's default float (float64 under ``jax_enable_x64``), so that a
     float64 session solves in float64 throughout instead of mixing precisions."""
-    dtype = jnp.zeros(()).dtype
+    dtype = jax.dtypes.canonicalize_dtype(jnp.float64)  # read without dispatching to the device
 
     def cast(a):  # no copy where the dtype is already right (a field window is tens of MB)
         floating = jnp.issubdtype(a.dtype, jnp.floating)
