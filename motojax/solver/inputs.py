@@ -90,7 +90,8 @@ def branch(static: Static, pred, true_fn, false_fn):
     """``lax.cond(pred, true_fn, false_fn)`` where one problem runs alone: a real branch. In a
     vmapped batch, both sides and each problem takes its own: what a batched cond turns into
     anyway, but XLA ran the cond's form of the trajectory's step 4-5x slower than this (B = 8
-    on a CPU, stages-cpu.json; 1,024 on an H200, solve_batch-gpu.json in benchmarks/results)."""
+    on a CPU, stages-cpu.json; 1,024 on an H200, solve_batch-gpu.json against
+    solve_batch-gpu-before-branch.json in benchmarks/results)."""
     if static.alone:
         return jax.lax.cond(pred, true_fn, false_fn)
     return jax.tree.map(partial(jnp.where, pred), true_fn(), false_fn())

@@ -161,10 +161,11 @@ def repair(robot: Robot, static: Static, fld, p: Inputs, answer: Answer):
 def judge(robot: Robot, static: Static, fld, p: Inputs, answer: Answer, fixed, res):
     """The verdicts of the repaired pose ``fixed`` and of the best other annealing chains, in
     one vmapped ``verify`` (each call site compiles its own copy of the verdict). Returns the
-    answer and the chains' answers (None when no chain is judged; the host keeps the feasible,
-    distinct ones as alternatives). The answer is the best pose where it is feasible, else
-    its repair where that is, else the cheapest feasible chain end: the optimiser's coarse
-    query points can rank a pose first whose exact geometry misses the verdict."""
+    answer and the chains' answers (at least ``build.FALLBACK_CHAINS`` of them, capped at the
+    chains there are; the host keeps the feasible, distinct ones as alternatives). The answer
+    is the best pose where it is feasible, else its repair where that is, else the cheapest
+    feasible chain end: the optimiser's coarse query points can rank a pose first whose exact
+    geometry misses the verdict."""
     _, idx = jax.lax.top_k(-res.chains_f, static.alternatives)
     poses = jnp.concatenate([fixed[None], _wrap_yaw(res.chains_x[idx])])
     judged = jax.vmap(lambda qi: verify(robot, static, fld, p, qi))(poses)
@@ -173,8 +174,6 @@ def judge(robot: Robot, static: Static, fld, p: Inputs, answer: Answer, fixed, r
         return jax.tree.map(partial(jnp.where, use & ~a.feasible), other, a)
 
     answer = take(judged.feasible[0], jax.tree.map(lambda a: a[0], judged), answer)
-    if not static.alternatives:
-        return answer, None
     chains = jax.tree.map(lambda a: a[1:], judged)
     best = jnp.argmin(jnp.where(chains.feasible, chains.cost, jnp.inf))
     answer = take(chains.feasible[best], jax.tree.map(lambda a: a[best], chains), answer)
