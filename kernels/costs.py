@@ -83,18 +83,34 @@ def collision(
 ) -> Term:
     """Eq. 7: sum_j max(0, eps0 - D(q_j, P)) over the robot's query points (minus their radii).
 
-    Query points within ``contact_radius`` of the target are left out: the arm keypoint must
-    touch TK, which lies on a scene surface, so the gripper around it is near the scene by
-    design. ``contact_radius=0`` is the paper's term exactly.
+    The ball of ``contact_radius`` around the target is left out: the arm keypoint must touch
+    TK, which lies on a scene surface, so the gripper around it is near the scene by design.
+    A query sphere reaching into the ball counts by its part outside it (``outside_contact``),
+    the part the verdict judges. ``contact_radius=0`` is the paper's term exactly.
     """
 
     def term(q, ctx):
         pts = kinematics_of(q, ctx).points  # (..., N_q, 3)
-        d = field_lib.sample(ctx.field, pts) - ctx.point_radii
-        away = safe_norm(pts - ctx.target) > contact_radius
+        pts, radii, away = outside_contact(pts, ctx.point_radii, ctx.target, contact_radius)
+        d = field_lib.sample(ctx.field, pts) - radii
         return weight * jnp.sum(jnp.where(away, jax.nn.relu(eps0 - d), 0.0), axis=-1)
 
     return term
+
+
+def outside_contact(pts, radii, target, contact_radius):
+    """The part of each sphere (centres ``pts`` (..., N, 3), ``radii`` (N,) or (..., N))
+    outside the ball of ``contact_radius`` around ``target``, as the sphere spanning the same
+    stretch of the ray from the target: (centres, radii, whether any part is outside). A sphere
+    wholly outside is itself; with ``contact_radius`` 0 every sphere is itself."""
+    v = pts - target
+    dist = safe_norm(v)
+    lo = jnp.maximum(dist - radii, contact_radius)
+    hi = dist + radii
+    cut = (dist - radii < contact_radius) & (contact_radius > 0)
+    scale = jnp.where(cut, 0.5 * (lo + hi) / jnp.maximum(dist, 1e-9), 1.0)
+    centres = target + v * scale[..., None]
+    return centres, jnp.where(cut, 0.5 * (hi - lo), radii), hi > contact_radius
 
 
 def smoothness(weight: float | jax.Array = 1.0, reference: jax.Array | None = None) -> Term:

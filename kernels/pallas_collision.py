@@ -3,7 +3,7 @@
 Per block of candidates, in one pass: the N_q query points are placed in the world (from the
 poses of the bodies that carry them, or read already placed), the distance field is read at
 each (eight corner reads, trilinear, as ``kernels.field.sample``), the contact-region mask is
-applied and ``sum_j [|p_j - target| > contact_radius] * relu(eps0 - (D(p_j) - r_j))`` is summed;
+applied (``costs.outside_contact``) and ``sum_j relu(eps0 - (D(p_j) - r_j))`` is summed;
 one float per candidate leaves the kernel.
 
 It computes ``kernels.costs.collision`` (weight 1), which stays the CPU path and the oracle;
@@ -259,11 +259,19 @@ def _kernel(spec: _Spec, scalars_ref, points_ref, rows_ref, table_ref, out_ref):
     for lo in range(0, spec.num_points + (-spec.num_points % cfg.chunk), cfg.chunk):
         cols = pl.ds(lo, cfg.chunk)
         p = _chunk_points(spec, points_ref, rows_ref, lo)
-        d = _trilinear(spec, table_ref, p, origin, voxel, far) - points_ref[3, cols][None, :]
+        r = points_ref[3, cols][None, :]
         dx, dy, dz = (p[i] - target[i] for i in range(3))
         sq = (dx * dx + dy * dy) + dz * dz
         dist = jnp.where(sq > 0.0, jnp.sqrt(jnp.where(sq > 0.0, sq, 1.0)), 0.0)
-        hinge = jnp.where(dist > contact, jnp.maximum(eps0 - d, 0.0), 0.0)
+        # a sphere reaching into the contact ball counts by its part outside it, as in
+        # ``costs.outside_contact``: the sphere spanning that stretch of the ray from the target
+        low, high = jnp.maximum(dist - r, contact), dist + r
+        cut = (dist - r < contact) & (contact > 0.0)
+        scale = jnp.where(cut, 0.5 * (low + high) / jnp.maximum(dist, 1e-9), 1.0)
+        p = tuple(target[i] + (dx, dy, dz)[i] * scale for i in range(3))
+        r = jnp.where(cut, 0.5 * (high - low), r)
+        d = _trilinear(spec, table_ref, p, origin, voxel, far) - r
+        hinge = jnp.where(high > contact, jnp.maximum(eps0 - d, 0.0), 0.0)
         acc = acc + jnp.sum(hinge, axis=1)
     out_ref[...] = acc
 

@@ -1,5 +1,7 @@
 """Cost terms against NumPy implementations of Eq. 3, 7, 8, 9; gradients; yaw wrap."""
 
+from typing import NamedTuple
+
 import jax
 import jax.numpy as jnp
 import numpy as np
@@ -8,9 +10,14 @@ from conftest import random_q
 from scipy.ndimage import map_coordinates
 
 from motojax import costs
+from motojax.kernels import costs as kcosts
 from motojax.kernels import field as field_lib
 
 R_MIN, R_MAX, EPS0 = 0.45, 1.0, 0.05
+
+
+class _Points(NamedTuple):  # kinematics already done: the query points themselves
+    points: jax.Array
 
 
 @pytest.fixture(scope="module")
@@ -148,3 +155,57 @@ def test_compose_accepts_a_plain_function(stretch, grid_field):
     np.testing.assert_allclose(total, terms["kp"] + terms["far"], rtol=1e-6)
     with pytest.raises(ValueError, match="term 'bad'"):
         costs.compose(bad=3)
+
+
+def test_outside_contact_is_each_spheres_part_outside_the_ball():
+    """Against points drawn inside each sphere: the part outside the contact ball spans the
+    returned sphere's stretch of the ray from the target; wholly outside spheres are unchanged,
+    wholly inside ones are left out."""
+    rng = np.random.default_rng(3)
+    target, contact = np.array([0.2, -0.1, 0.7]), 0.1
+    centres = target + rng.normal(size=(40, 3)) * rng.uniform(0.0, 0.15, (40, 1))
+    radii = rng.uniform(0.01, 0.06, 40)
+    got_c, got_r, got_out = (
+        np.asarray(a) for a in kcosts.outside_contact(centres, radii, target, contact)
+    )
+    for c, r, gc, gr, out in zip(centres, radii, got_c, got_r, got_out, strict=True):
+        u = rng.normal(size=(20000, 3))
+        u *= (rng.uniform(size=(20000, 1)) ** (1 / 3)) / np.linalg.norm(u, axis=1, keepdims=True)
+        dist = np.linalg.norm(c + r * u - target, axis=1)
+        outside = dist[dist > contact]
+        assert out == (np.linalg.norm(c - target) + r > contact)
+        if not out:
+            continue
+        if np.linalg.norm(c - target) - r >= contact:  # wholly outside: itself
+            np.testing.assert_allclose(gc, c, atol=1e-6)
+            np.testing.assert_allclose(gr, r, atol=1e-6)
+            continue
+        g = np.linalg.norm(gc - target)
+        np.testing.assert_allclose(np.cross(gc - target, c - target), 0.0, atol=1e-6)
+        np.testing.assert_allclose([g - gr, g + gr], [contact, outside.max()], atol=2e-3)
+
+
+def test_a_sphere_reaching_out_of_the_contact_ball_counts_by_its_outer_part():
+    """A wall 0.18 m from the target along x; a sphere centred inside the 0.1 m contact ball
+    reaches 0.14 m out, 4 cm from the wall: under eps0 = 5 cm it costs 1 cm (the whole ball
+    left it out before); moved wholly inside the ball it costs nothing."""
+    axis = np.arange(-0.3, 0.3001, 0.01)
+    x = np.meshgrid(axis, axis, axis, indexing="ij")[0]
+    fld = field_lib.Field(
+        jnp.asarray(np.abs(x - 0.18), jnp.float32),
+        jnp.full(3, -0.3, jnp.float32),
+        jnp.float32(0.01),
+        jnp.float32(1.0),
+    )
+    term = costs.collision(EPS0, 1.0, 0.1)
+
+    def cost(centre, radius):
+        ctx = costs.Context(
+            jnp.zeros(3), None, None, fld, jnp.asarray([radius], jnp.float32), None, (),
+            kin=_Points(jnp.asarray([centre], jnp.float32)),
+        )  # fmt: skip
+        return float(term(None, ctx))
+
+    np.testing.assert_allclose(cost([0.09, 0.0, 0.0], 0.05), 0.01, atol=1e-5)
+    assert cost([0.04, 0.0, 0.0], 0.05) == 0.0
+    np.testing.assert_allclose(cost([0.13, 0.0, 0.0], 0.01), EPS0 - 0.04, atol=1e-5)

@@ -119,7 +119,7 @@ def edge_points(fld):
         o + [-5.0, 0.0, 0.0],  # far outside
         mid + [0.3 * v, 0.6 * v, 0.9 * v],
         np.asarray(TARGET),  # within the contact radius: left out
-        np.asarray(TARGET) + [CONTACT + 0.01, 0.0, 0.0],  # just beyond it: counted
+        np.asarray(TARGET) + [CONTACT + 0.01, 0.0, 0.0],  # just beyond it: partly counted
     ]
     return jnp.asarray(np.stack(pts), jnp.float32)
 
@@ -129,7 +129,9 @@ def test_edge_points_and_ragged_chunk(fld):
     """Grid and voxel boundaries, the contact mask, and 13 points (not a multiple of the chunk)
     against the oracle, with radii large enough that every hinge is active."""
     pts = edge_points(fld)[None]  # (1, 13, 3)
-    radii = jnp.full((pts.shape[1],), 0.4, jnp.float32)
+    # every hinge active; the sphere at the target lies inside the contact ball, the one just
+    # beyond it reaches into the ball (counted by its part outside)
+    radii = jnp.full((pts.shape[1],), 0.4, jnp.float32).at[11].set(0.5 * CONTACT)
     ctx = costs.Context(TARGET, None, None, fld, radii, None, (), kin=pc._Points(pts))
     want = costs.collision(EPS0, 1.0, CONTACT)(None, ctx)
     got = pc.collision_from_points(pts, radii, fld, TARGET, EPS0, CONTACT, CFG)
@@ -140,6 +142,10 @@ def test_edge_points_and_ragged_chunk(fld):
     )(pts[0], radii)  # fmt: skip
     d = field_lib.sample(fld, pts[0])
     assert float(per_point[11]) == 0.0  # at the target
+    # just beyond the ball: the sphere spanning [CONTACT, CONTACT + 0.01 + 0.4] along +x
+    centre = np.asarray(TARGET) + [CONTACT + 0.5 * (0.01 + 0.4), 0.0, 0.0]
+    part = EPS0 - (float(field_lib.sample(fld, jnp.asarray(centre, jnp.float32))) - 0.205)
+    np.testing.assert_allclose(per_point[12], max(part, 0.0), rtol=1e-5, atol=1e-6)
     np.testing.assert_allclose(per_point[:11], EPS0 - (d[:11] - 0.4), rtol=1e-6, atol=1e-6)
     assert float(d[5]) == float(fld.far) and float(d[4]) < float(fld.far)
 

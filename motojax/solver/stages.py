@@ -97,8 +97,9 @@ def looks_feasible(robot: Robot, fld, p: Inputs, q) -> jax.Array:
     kin = robot.kinematics(q, offsets=p.offsets)
     reach = costs.safe_norm(kin.keypoints[p.arm] - p.target)
     r = horizontal_radius(kin.keypoints, kin.base)[p.arm]
-    d = field_lib.sample(fld, kin.points) - p.point_radii
-    away = costs.safe_norm(kin.points - p.target) > p.params.contact_radius
+    contact = p.params.contact_radius
+    pts, radii, away = costs.outside_contact(kin.points, p.point_radii, p.target, contact)
+    d = field_lib.sample(fld, pts) - radii
     clear = jnp.min(jnp.where(away, d, fld.far))
     radius_ok = (r >= p.params.r_min) & (r <= p.params.r_max)
     return (reach <= p.reach_tol) & (clear >= p.min_clearance) & radius_ok
