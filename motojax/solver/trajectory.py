@@ -60,7 +60,7 @@ BETWEEN = (1.0, 0.25, 0.5, 0.75)  # of the step: where the verdict judges a move
 # unfolding before the straight way in, and the check configurations along the longest way in.
 BACK_OFF = (0.1, 0.2, 0.3, 0.45)
 APPROACH_CHECKS = 16
-LINE_VERDICTS = 2  # of them, the closest by the check points, judged by the verdict's geometry
+LINE_VERDICTS = 2  # of those the check points find clear, the closest also judged by the verdict
 TEMPERATURE = 0.1  # of the first round, in units of one step of progress; x0.3 per round
 
 
@@ -90,28 +90,13 @@ def driving_radius(robot: Robot, arm) -> jax.Array:
     return jnp.max(jnp.linalg.norm(robot.check_points(q)[:, :2], axis=-1))
 
 
-def judged_clearance(robot: Robot, static: Static, fld, p: Inputs, qs) -> jax.Array:
-    """(k,) clearance of each configuration ``qs`` (k, dof) as the waypoints are judged, or a
-    lower bound of it: where the check points clear the scene by more than their spacing, so
-    does the surface, and that bound is it; closer, the verdict's geometry, for the
-    ``LINE_VERDICTS`` closest by the check points (the rest keep the bound: the verdict's dense
-    geometry costs a few tenths of a ms a configuration on a CPU)."""
-    cover = robot.check_cover + CHECK_MARGIN
-    dense = jnp.min(clearances(robot, fld, p, qs), -1)
-    bound = dense - cover
-    k = min(LINE_VERDICTS, qs.shape[0])
-    _, idx = jax.lax.top_k(-dense, k)
-    exact = jnp.min(verdict_clearances(robot, static, fld, p, qs[idx]), -1)
-    close = dense[idx] < p.min_clearance + cover
-    return bound.at[idx].set(jnp.where(close, jnp.maximum(exact, bound[idx]), bound[idx]))
-
-
 def stand_off(robot: Robot, static: Static, fld, p: Inputs, goal) -> jax.Array:
     """(dof,) where the way in to the docking pose ``goal`` starts: the goal backed away from the
     target along the floor by the most of ``BACK_OFF`` over which the straight line in, arm at
-    its docking pose, is clear as the waypoints are judged (``judged_clearance``, with
-    ``CHECK_MARGIN`` for the line's samples lying apart; ``goal`` itself when none is). There
-    the arm has unfolded in the open, and the last stretch is a straight line into place."""
+    its docking pose, is clear by ``CHECK_MARGIN`` (the line's samples lie apart): by the check
+    points, and by the verdict's geometry, as the waypoints are judged, at the ``LINE_VERDICTS``
+    samples closest among those the check points find clear (``goal`` itself when none is).
+    There the arm has unfolded in the open, and the last stretch is a straight line in."""
     away = goal[:2] - p.target[:2]
     heading = jnp.stack([jnp.cos(goal[2]), jnp.sin(goal[2])])
     norm = jnp.linalg.norm(away)
@@ -119,7 +104,11 @@ def stand_off(robot: Robot, static: Static, fld, p: Inputs, goal) -> jax.Array:
     back = jnp.asarray(BACK_OFF, goal.dtype)
     s = jnp.linspace(0.0, BACK_OFF[-1], APPROACH_CHECKS, dtype=goal.dtype)
     line = jnp.tile(goal, (APPROACH_CHECKS, 1)).at[:, :2].add(s[:, None] * u)
-    clear = judged_clearance(robot, static, fld, p, line) >= p.min_clearance + CHECK_MARGIN
+    need = p.min_clearance + CHECK_MARGIN
+    dense = jnp.min(clearances(robot, fld, p, line), -1)
+    _, idx = jax.lax.top_k(-jnp.where(dense >= need, dense, jnp.inf), LINE_VERDICTS)
+    exact = jnp.min(verdict_clearances(robot, static, fld, p, line[idx]), -1)
+    clear = dense.at[idx].min(exact) >= need
     clear = jnp.cumprod(clear.astype(jnp.int32)) > 0  # the line from the goal out, unbroken
     ok = jnp.all((s[None] > back[:, None] + 1e-6) | clear[None], axis=-1)
     d = jnp.max(jnp.where(ok, back, 0.0))
