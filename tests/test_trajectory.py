@@ -128,7 +128,8 @@ def test_the_stand_off_backs_away_as_far_as_the_line_in_is_clear(stretch, post, 
     prep = mj.prepare(stretch, scene, mj.DockingProblem(TARGET), CONFIG)
     goal = stretch.home()
     goal[:3] = [1.2, 0.0, 0.0]  # the target lies along +x: backing away is along -x
-    pre = np.asarray(trajectory.stand_off(stretch, prep.static, prep.field, prep.inputs, jnp.asarray(goal)))
+    pre = trajectory.stand_off(stretch, prep.static, prep.field, prep.inputs, jnp.asarray(goal))
+    pre = np.asarray(pre)
     np.testing.assert_allclose(pre[1:], goal[1:], atol=1e-6)
     assert goal[0] - pre[0] == pytest.approx(back, abs=1e-5)
     judge = reference.Judge(stretch, points, TARGET, contact_radius=CONFIG.contact_radius)
