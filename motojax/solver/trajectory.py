@@ -47,8 +47,8 @@ from motojax.solver.objective import (
 # by the objective only; the verdict judges the one picked).
 DENSE_WAYPOINTS = 8
 FIRST_CHECKED = 1  # of them (the best by score) checked first; the rest only when none is clear
-# Proposal spread per round, in step boxes: wide, then the local refinement (two rounds keep the
-# trajectory within a quarter of the solve time: benchmarks/results/stages-cpu.json).
+# Proposal spread per round, in step boxes: wide, then the local refinement (each round is a
+# sequential step of every explored waypoint; its time: benchmarks/results/stages-cpu.json).
 ROUNDS = (0.5, 0.1)
 # Headings of the deterministic base proposals: one step along each, descending the way.
 HEADINGS = 16
