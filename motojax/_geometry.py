@@ -5,7 +5,8 @@ from __future__ import annotations
 
 import logging
 from dataclasses import dataclass
-from typing import TYPE_CHECKING
+from functools import cached_property
+from typing import TYPE_CHECKING, NamedTuple
 
 import mujoco
 import numpy as np
@@ -49,6 +50,43 @@ class VerdictGeometry:
 
     def __len__(self) -> int:
         return len(self.geom)
+
+    @cached_property
+    def chunks(self) -> Chunks:
+        """The spheres in runs of ``CHUNK``, each run of one geom (its last padded), so that a
+        loop can judge only the geoms that need it (``objective.judged_clearances``)."""
+        local = np.concatenate([pts for _, pts in self.segments])  # body frames, sphere order
+        body = np.concatenate([np.full(len(pts), b) for b, pts in self.segments])
+        geoms = np.unique(self.geom)
+        parts: dict[str, list] = {k: [] for k in Chunks._fields}
+        for k, g in enumerate(geoms):
+            idx = np.flatnonzero(self.geom == g)
+            for a in range(0, len(idx), CHUNK):
+                run = idx[a : a + CHUNK]
+                pad = np.r_[run, np.full(CHUNK - len(run), run[0])]
+                parts["body"].append(body[run[0]])
+                parts["geom_index"].append(k)
+                parts["local"].append(local[pad])
+                parts["radii"].append(self.radii[pad])
+                parts["valid"].append(np.arange(CHUNK) < len(run))
+        return Chunks(
+            geoms=geoms.astype(np.int32),
+            **{k: _readonly(np.asarray(v)) for k, v in parts.items() if k != "geoms"},
+        )
+
+
+CHUNK = 128  # verdict spheres per run of ``VerdictGeometry.chunks``: fingers and wrists fit one
+
+
+class Chunks(NamedTuple):
+    """``VerdictGeometry.chunks``: n runs of ``CHUNK`` spheres."""
+
+    geoms: np.ndarray  # (G,) int32 the verdict's geom ids, sorted
+    body: np.ndarray  # (n,) tree body each run hangs on
+    geom_index: np.ndarray  # (n,) index into ``geoms`` of each run's geom
+    local: np.ndarray  # (n, CHUNK, 3) float32 centres in the body frame
+    radii: np.ndarray  # (n, CHUNK) float32
+    valid: np.ndarray  # (n, CHUNK) bool: False on the padding
 
 
 def _geom_mesh(model: mujoco.MjModel, g: int) -> trimesh.Trimesh | None:

@@ -286,3 +286,38 @@ def test_every_surface_point_lies_within_check_cover_of_a_check_point(stretch):
         worst = max(worst, float(cKDTree(mine).query(np.asarray(dense))[0].max()))
     assert 0.005 < stretch.check_cover < 0.1
     assert worst <= stretch.check_cover + 0.002, (worst, stretch.check_cover)
+
+
+def test_judged_clearances_decide_as_the_verdict_and_are_it_where_it_is_short(stretch):
+    """The waypoints' clearance judges only the geoms whose check points come close: a pose is
+    below the threshold exactly when the verdict's full geometry is, and there the value is the
+    verdict's; poses all around the table, arm anywhere (``verdict_clearances`` is itself held
+    to MuJoCo C and exact distances in test_verdict_geometry)."""
+    import dataclasses
+
+    import jax
+
+    from motojax.solver import objective
+
+    fld = mj.Scene.from_points(_table(), voxel_size=VOXEL).field
+    p = build.inputs(stretch, CONFIG, TARGET, stretch.home(), 0, None, fld=fld)
+    static = dataclasses.replace(build.static_settings(stretch, CONFIG, None), voxel=VOXEL)
+    rng = np.random.default_rng(3)
+    q = rng.uniform(stretch.lower, stretch.upper, (256, stretch.dof)).astype(np.float32)
+    q[:, :2] = rng.uniform([0.9, -1.1], [2.9, 1.1], (256, 2))
+    at = float(p.min_clearance) + 0.005
+
+    @jax.jit
+    def both(q):
+        judged = objective.judged_clearances(stretch, static, fld, p, q, at)
+        return judged, jnp.min(objective.verdict_clearances(stretch, static, fld, p, q), -1)
+
+    judged, exact = map(np.asarray, both(jnp.asarray(q)))
+    short = exact < at
+    assert 20 < short.sum() < 236, short.sum()  # both sides of the threshold are tried
+    clear_of_band = np.abs(exact - at) > 0.002  # trilinear reads differ by less
+    np.testing.assert_array_equal((judged < at)[clear_of_band], short[clear_of_band])
+    np.testing.assert_allclose(
+        judged[short & clear_of_band], exact[short & clear_of_band], atol=1e-6
+    )
+    assert np.all(judged <= exact + 0.002)  # elsewhere a lower bound

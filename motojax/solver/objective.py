@@ -13,11 +13,11 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from motojax.kernels import costs
+from motojax.kernels import costs, fk
 from motojax.kernels import field as field_lib
 from motojax.kernels import region as region_lib
 from motojax.robot import Robot
-from motojax.solver.inputs import Inputs, Static
+from motojax.solver.inputs import Inputs, Static, branch
 
 # The annealer's field is coarsened by 2 while its voxels stay at most this size (m): a coarser
 # grid would blur the collision margin; see benchmarks/results/stages-cpu.json.
@@ -73,9 +73,66 @@ def clearances(robot: Robot, fld, p: Inputs, q) -> jax.Array:
     repair's and the waypoints' stand-in for the verdict; points in the contact region around
     the target read as far."""
     pts = robot.check_points(q)
-    d = field_lib.sample(fld, pts)
-    away = costs.safe_norm(pts - p.target) > p.params.contact_radius
-    return jnp.where(away, d, fld.far)
+    return _outside_contact(fld, p, pts, field_lib.sample(fld, pts))
+
+
+def _outside_contact(fld, p: Inputs, pts, d):
+    """``d`` at the points ``pts`` outside the contact region around the target, far inside."""
+    return jnp.where(costs.safe_norm(pts - p.target) > p.params.contact_radius, d, fld.far)
+
+
+def judged_clearances(robot: Robot, static: Static, fld, p: Inputs, q, at) -> jax.Array:
+    """(k,) the clearance of configurations ``q`` (k, dof), exact where it decides whether the
+    clearance reaches ``at``: a geom whose check points, less their spacing
+    (``Robot.check_cover``), clear the scene by ``at`` is that lower bound; the others are
+    judged by the verdict's spheres (``verdict_clearances``). So a value is below ``at``
+    exactly when the verdict's is, and the spheres of far geoms (a base and mast: most of
+    them) are never computed: a loop runs over the runs of spheres of the close geoms only.
+    """
+    chunks = robot.verdict_geometry(static.voxel).chunks
+
+    def frames(qi):
+        pos, rot = fk.forward(robot.fk_tree, robot.qpos(qi))
+        return jnp.stack(pos), jnp.stack(rot), fk.transform_points(pos, rot, robot.check_segments)
+
+    pos, rot, pts = jax.vmap(frames)(q)
+    dense = _outside_contact(fld, p, pts, field_lib.sample(fld, pts))
+    lowest = jnp.min(dense, axis=-1) - robot.check_cover
+    every = bool(np.all(np.isin(chunks.geoms, robot.check_geom)))  # each geom has check points
+
+    def judged():
+        bound = []  # (k,) per verdict geom: the check points' lower bound
+        for g in chunks.geoms:  # a geom's check points are one run (``_surface_points``)
+            idx = np.flatnonzero(robot.check_geom == g)
+            if len(idx) == 0:  # none: always judged
+                bound.append(jnp.full(q.shape[:1], -jnp.inf, dense.dtype))
+                continue
+            assert idx[-1] - idx[0] + 1 == len(idx), f"check points of geom {g}: not one run"
+            bound.append(jnp.min(dense[:, idx[0] : idx[-1] + 1], axis=-1) - robot.check_cover)
+        bound = jnp.stack(bound, -1)
+        judge = bound < at  # (k, G)
+        need = jnp.any(judge[:, chunks.geom_index], axis=0)  # (runs,)
+        order = jnp.nonzero(need, size=len(need), fill_value=0)[0]
+        table = jax.tree.map(jnp.asarray, chunks._replace(geoms=()))
+
+        def run(carry):
+            i, low = carry
+            j = order[i]
+            b = table.body[j]
+            centres = pos[:, b, None, :] + jnp.einsum("cj,kij->kci", table.local[j], rot[:, b])
+            radii = table.radii[j]
+            d = field_lib.sample(fld, centres) - radii
+            away = costs.safe_norm(centres - p.target) - radii > p.params.contact_radius
+            use = table.valid[j] & away & judge[:, table.geom_index[j], None]
+            return i + 1, jnp.minimum(low, jnp.min(jnp.where(use, d, fld.far), axis=-1))
+
+        low = jnp.full(q.shape[:1], fld.far, dense.dtype)
+        count = jnp.sum(need)
+        _, low = jax.lax.while_loop(lambda c: c[0] < count, run, (jnp.int32(0), low))
+        return jnp.minimum(low, jnp.min(jnp.where(judge, jnp.inf, bound), axis=-1))
+
+    # where every check point clears by ``at`` (most moves), nothing is judged (``branch``)
+    return branch(static, every & jnp.all(lowest >= at), lambda: lowest, judged)
 
 
 def verdict_clearances(robot: Robot, static: Static, fld, p: Inputs, q) -> jax.Array:

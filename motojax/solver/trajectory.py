@@ -39,8 +39,8 @@ from motojax.solver.objective import (
     clearances,
     coarse,
     context,
+    judged_clearances,
     objective,
-    verdict_clearances,
 )
 
 # Waypoint proposals per step that get the dense check points' clearance (the rest are ranked
@@ -68,8 +68,8 @@ class Drive(NamedTuple):
     """Algorithm 1's answer: the waypoints and what is known of them."""
 
     waypoints: jax.Array  # (T+1, dof) from the start to the goal (when reached)
-    # (T+1,) at each and along the move to it: the verdict's, or where the check points clear by
-    # more than their spacing, the lower bound that gives (``Robot.check_cover``)
+    # (T+1,) at each and along the move to it: of each geom the verdict's, or where its check
+    # points clear by more than their spacing, the lower bound that gives (``judged_clearances``)
     clearance: jax.Array
     inside: jax.Array  # (T+1,) whether the robot lies inside the field window (checked)
     reached: jax.Array  # () the last waypoint is the goal
@@ -107,7 +107,7 @@ def stand_off(robot: Robot, static: Static, fld, p: Inputs, goal) -> jax.Array:
     need = p.min_clearance + CHECK_MARGIN
     dense = jnp.min(clearances(robot, fld, p, line), -1)
     _, idx = jax.lax.top_k(-jnp.where(dense >= need, dense, jnp.inf), LINE_VERDICTS)
-    exact = jnp.min(verdict_clearances(robot, static, fld, p, line[idx]), -1)
+    exact = judged_clearances(robot, static, fld, p, line[idx], need)
     clear = dense.at[idx].min(exact) >= need
     clear = jnp.cumprod(clear.astype(jnp.int32)) > 0  # the line from the goal out, unbroken
     ok = jnp.all((s[None] > back[:, None] + 1e-6) | clear[None], axis=-1)
@@ -260,17 +260,10 @@ def trajectory(robot: Robot, static: Static, key, fld, p: Inputs, goal):
         return jnp.where(stay, prev, pick), jnp.where(stay, prev_clear, pick_clear), spent
 
     def clearance(qs):
-        """() the clearance of configurations ``qs`` (k, dof): where the check points clear the
-        scene by more than their spacing, so does the surface, and that bound is it; closer,
-        the verdict's geometry judges (``branch``)."""
-        cover = robot.check_cover + CHECK_MARGIN
-        dense = jnp.min(clearances(robot, fld, p, qs))
-        return branch(
-            static,
-            dense >= p.min_clearance + cover,
-            lambda: dense - cover,
-            lambda: jnp.min(verdict_clearances(robot, static, fld, p, qs)),
-        )
+        """() the clearance of configurations ``qs`` (k, dof): of each geom whose check points
+        clear the scene by more than their spacing, that lower bound; of the others, the
+        verdict's (``judged_clearances``)."""
+        return jnp.min(judged_clearances(robot, static, fld, p, qs, p.min_clearance + CHECK_MARGIN))
 
     def arrived(q):
         return jnp.all(jnp.abs(delta(q, goal)) <= 1e-5)
