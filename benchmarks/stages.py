@@ -10,7 +10,8 @@ descent on the criteria), ``trajectory`` (Algorithm 1's waypoints) and ``total``
 ``dock_one``, as the solver runs it). The shares are stage time over ``total``. B = 1 rows are
 medians over ``ALONE`` problems solved one at a time (``share_max``: the largest of their
 shares), and the ``mj.solve`` row the median wall time of a warm ``mj.solve`` of each (what a
-user waits for: host work and retries included); B > 1 rows time one batch.
+user waits for: host work and retries included), each timed right after its stages; B > 1 rows
+time one batch.
 
     python -m benchmarks.stages [--quick] [--out DIR]
 
@@ -176,10 +177,14 @@ def main(argv: Sequence[str] | None = None) -> dict:
         fns = stage_functions(robot, static, alone=b == 1)
         # B = 1: several problems one at a time, as a CPU solves them; else one batch
         batches = [[t] for t in targets[:ALONE]] if b == 1 else [targets[:b]]
-        runs = [measure(robot, config, static, fns, scene, t, repeats) for t in batches]
+        runs, walls = [], []
+        for t in batches:
+            runs.append(measure(robot, config, static, fns, scene, t, repeats))
+            if b == 1:  # what a user waits for: mj.solve of the same problem, host work
+                # included, right after its stages (the machine's speed drifts over a run)
+                walls.append(solve_wall(robot, scene, t[0], config, repeats))
         rows += rows_of(config, b, runs)
-        if b == 1:  # what a user waits for: mj.solve of the same problems, host work included
-            walls = [solve_wall(robot, scene, t, config, repeats) for t in targets[:ALONE]]
+        if walls:
             rows.append({"B": 1, "problems": len(walls), "stage": "mj.solve"})
             rows[-1]["seconds"] = float(np.median(walls))
     summary = {}

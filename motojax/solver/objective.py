@@ -81,13 +81,14 @@ def _outside_contact(fld, p: Inputs, pts, d):
     return jnp.where(costs.safe_norm(pts - p.target) > p.params.contact_radius, d, fld.far)
 
 
-def judged_clearances(robot: Robot, static: Static, fld, p: Inputs, q, at) -> jax.Array:
+def judged_clearances(robot: Robot, static: Static, fld, p: Inputs, q, at, dense=None) -> jax.Array:
     """(k,) the clearance of configurations ``q`` (k, dof), exact where it decides whether the
     clearance reaches ``at``: a geom whose check points, less their spacing
     (``Robot.check_cover``), clear the scene by ``at`` is that lower bound; the others are
     judged by the verdict's spheres (``verdict_clearances``). So a value is below ``at``
     exactly when the verdict's is, and the spheres of far geoms (a base and mast: most of
     them) are never computed: a loop runs over the runs of spheres of the close geoms only.
+    ``dense``: ``clearances(robot, fld, p, q)`` (k, N_check), where the caller has them.
     """
     chunks = robot.verdict_geometry(static.voxel).chunks
 
@@ -96,7 +97,8 @@ def judged_clearances(robot: Robot, static: Static, fld, p: Inputs, q, at) -> ja
         return jnp.stack(pos), jnp.stack(rot), fk.transform_points(pos, rot, robot.check_segments)
 
     pos, rot, pts = jax.vmap(frames)(q)
-    dense = _outside_contact(fld, p, pts, field_lib.sample(fld, pts))
+    if dense is None:
+        dense = _outside_contact(fld, p, pts, field_lib.sample(fld, pts))
     lowest = jnp.min(dense, axis=-1) - robot.check_cover
     every = bool(np.all(np.isin(chunks.geoms, robot.check_geom)))  # each geom has check points
 

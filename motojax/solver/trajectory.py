@@ -55,7 +55,7 @@ HEADINGS = 16
 CHECK_MARGIN = 0.005  # m over min_clearance the check points must show (they lie apart)
 STALL_WEIGHT = 10.0  # extra collision weight per waypoint that stayed put (no clear move)
 STAY = 1e8  # rank of staying put among the checked proposals: after every clear move
-BETWEEN = (1.0, 0.25, 0.5, 0.75)  # of the step: where the verdict judges a move
+BETWEEN = (1.0, 0.25, 0.5, 0.75)  # of the step: where a move is judged (1 and 0.5 first)
 # Stand-offs (m back from the docking base, away from the target) where the arm may finish
 # unfolding before the straight way in, and the check configurations along the longest way in.
 BACK_OFF = (0.1, 0.2, 0.3, 0.45)
@@ -225,19 +225,28 @@ def trajectory(robot: Robot, static: Static, key, fld, p: Inputs, goal):
             elite_f = elite_f.at[-1].set(STAY)
 
             def short(e):
+                """How far the check points at each of ``e`` (k, dof) and half way there miss
+                the margin, and their distances (2, k, N_check): the move's own check reuses
+                those of the pick."""
                 ends = jnp.stack([e, prev + 0.5 * delta(prev, e)])
-                clear = jnp.min(clearances(robot, fld, p, ends), (0, 2))
-                return p.min_clearance + CHECK_MARGIN - clear
+                dense = clearances(robot, fld, p, ends)
+                return p.min_clearance + CHECK_MARGIN - jnp.min(dense, (0, 2)), dense
 
             head = short(elite[:FIRST_CHECKED])
+            unchecked = DENSE_WAYPOINTS - FIRST_CHECKED
             rest = branch(
                 static,
-                jnp.any(head <= 0),
-                lambda: jnp.full(DENSE_WAYPOINTS - FIRST_CHECKED, jnp.inf, prev.dtype),
+                jnp.any(head[0] <= 0),
+                lambda: (
+                    jnp.full(unchecked, jnp.inf, prev.dtype),
+                    jnp.full((2, unchecked, head[1].shape[-1]), fld.far, prev.dtype),
+                ),
                 lambda: short(elite[FIRST_CHECKED:]),
             )
-            gap = jnp.concatenate([head, rest])
-            return elite[jnp.argmin(jnp.where(gap <= 0, elite_f, 2 * STAY + gap))]
+            gap = jnp.concatenate([head[0], rest[0]])
+            dense = jnp.concatenate([head[1], rest[1]], axis=1)
+            i = jnp.argmin(jnp.where(gap <= 0, elite_f, 2 * STAY + gap))
+            return elite[i], dense[:, i]
 
         # Within one step of the stand-off, and on the way in, the pick is the straight step on;
         # after each refused try one joint alone moves on (the one with most of its step left
@@ -252,18 +261,24 @@ def trajectory(robot: Robot, static: Static, key, fld, p: Inputs, goal):
         one = order[jnp.clip(stalled.astype(jnp.int32) - 1, 0, prev.shape[0] - 1)]
         alone = prev.at[one].add(jnp.clip(to_sub[one], -p.step[one], p.step[one]))
         forced = jnp.where(stalled == 0, prev + scale * to_sub, alone)
-        pick = branch(static, near, lambda: forced, explore)
+        # the check points' distances at the pick and half way there: the proposals' own where
+        # they were searched (``explore``), else computed here
+        unknown = jnp.zeros((2, robot.check_geom.shape[0]), prev.dtype)
+        pick, known = branch(static, near, lambda: (forced, unknown), explore)
         way = prev + jnp.asarray(BETWEEN, prev.dtype)[:, None] * delta(prev, pick)
-        pick_clear = clearance(way)
+        ends = branch(static, near, lambda: clearances(robot, fld, p, way[0::2]), lambda: known)
+        between = clearances(robot, fld, p, way[1::2])
+        pick_clear = clearance(way, jnp.stack([ends[0], between[0], ends[1], between[1]]))
         stay = (pick_clear < p.min_clearance) & (prev_clear >= p.min_clearance)
         spent = jnp.where(near, 0, len(ROUNDS) * n)  # objective evaluations
         return jnp.where(stay, prev, pick), jnp.where(stay, prev_clear, pick_clear), spent
 
-    def clearance(qs):
+    def clearance(qs, dense=None):
         """() the clearance of configurations ``qs`` (k, dof): of each geom whose check points
         clear the scene by more than their spacing, that lower bound; of the others, the
-        verdict's (``judged_clearances``)."""
-        return jnp.min(judged_clearances(robot, static, fld, p, qs, p.min_clearance + CHECK_MARGIN))
+        verdict's (``judged_clearances``; ``dense``: the check points' distances, if known)."""
+        at = p.min_clearance + CHECK_MARGIN
+        return jnp.min(judged_clearances(robot, static, fld, p, qs, at, dense))
 
     def arrived(q):
         return jnp.all(jnp.abs(delta(q, goal)) <= 1e-5)
