@@ -105,9 +105,10 @@ def stand_off(robot: Robot, static: Static, fld, p: Inputs, goal) -> jax.Array:
     s = jnp.linspace(0.0, BACK_OFF[-1], APPROACH_CHECKS, dtype=goal.dtype)
     line = jnp.tile(goal, (APPROACH_CHECKS, 1)).at[:, :2].add(s[:, None] * u)
     need = p.min_clearance + CHECK_MARGIN
-    dense = jnp.min(clearances(robot, fld, p, line), -1)
+    points = clearances(robot, fld, p, line)
+    dense = jnp.min(points, -1)
     _, idx = jax.lax.top_k(-jnp.where(dense >= need, dense, jnp.inf), LINE_VERDICTS)
-    exact = judged_clearances(robot, static, fld, p, line[idx], need)
+    exact = judged_clearances(robot, static, fld, p, line[idx], need, points[idx])
     clear = dense.at[idx].min(exact) >= need
     clear = jnp.cumprod(clear.astype(jnp.int32)) > 0  # the line from the goal out, unbroken
     ok = jnp.all((s[None] > back[:, None] + 1e-6) | clear[None], axis=-1)
@@ -261,12 +262,16 @@ def trajectory(robot: Robot, static: Static, key, fld, p: Inputs, goal):
         one = order[jnp.clip(stalled.astype(jnp.int32) - 1, 0, prev.shape[0] - 1)]
         alone = prev.at[one].add(jnp.clip(to_sub[one], -p.step[one], p.step[one]))
         forced = jnp.where(stalled == 0, prev + scale * to_sub, alone)
-        # the check points' distances at the pick and half way there: the proposals' own where
-        # they were searched (``explore``), else computed here
-        unknown = jnp.zeros((2, robot.check_geom.shape[0]), prev.dtype)
-        pick, known = branch(static, near, lambda: (forced, unknown), explore)
+        # with the check points' distances at the pick and half way there (the proposals' own
+        # where they were searched)
+        half = prev + 0.5 * delta(prev, forced)
+        pick, ends = branch(
+            static,
+            near,
+            lambda: (forced, clearances(robot, fld, p, jnp.stack([forced, half]))),
+            explore,
+        )
         way = prev + jnp.asarray(BETWEEN, prev.dtype)[:, None] * delta(prev, pick)
-        ends = branch(static, near, lambda: clearances(robot, fld, p, way[0::2]), lambda: known)
         between = clearances(robot, fld, p, way[1::2])
         pick_clear = clearance(way, jnp.stack([ends[0], between[0], ends[1], between[1]]))
         stay = (pick_clear < p.min_clearance) & (prev_clear >= p.min_clearance)
