@@ -128,7 +128,9 @@ def test_the_stand_off_backs_away_as_far_as_the_line_in_is_clear(stretch, post, 
     prep = mj.prepare(stretch, scene, mj.DockingProblem(TARGET), CONFIG)
     goal = stretch.home()
     goal[:3] = [1.2, 0.0, 0.0]  # the target lies along +x: backing away is along -x
-    pre = trajectory.stand_off(stretch, prep.static, prep.field, prep.inputs, jnp.asarray(goal))
+    pre, start_clear = trajectory.stand_off(
+        stretch, prep.static, prep.field, prep.inputs, jnp.asarray(goal)
+    )
     pre = np.asarray(pre)
     np.testing.assert_allclose(pre[1:], goal[1:], atol=1e-6)
     assert goal[0] - pre[0] == pytest.approx(back, abs=1e-5)
@@ -142,6 +144,9 @@ def test_the_stand_off_backs_away_as_far_as_the_line_in_is_clear(stretch, post, 
         )
 
     assert line(back) >= CONFIG.min_clearance - tol
+    # the start's clearance, judged with the line: a lower bound of the reference's, and clear
+    start = judge(np.asarray(prep.inputs.start, np.float64))["clearance"]
+    assert CONFIG.min_clearance + trajectory.CHECK_MARGIN <= float(start_clear) <= start + tol
     longer = [b for b in trajectory.BACK_OFF if b > back + 1e-9]
     if longer:
         assert line(longer[0]) < CONFIG.min_clearance + trajectory.CHECK_MARGIN + tol

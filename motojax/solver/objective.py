@@ -100,18 +100,16 @@ def judged_clearances(robot: Robot, static: Static, fld, p: Inputs, q, at, dense
     if dense is None:
         dense = _outside_contact(fld, p, pts, field_lib.sample(fld, pts))
     lowest = jnp.min(dense, axis=-1) - robot.check_cover
-    every = bool(np.all(np.isin(chunks.geoms, robot.check_geom)))  # each geom has check points
+    has = np.isin(chunks.geoms, robot.check_geom)  # (G,) verdict geoms with check points
+    every = bool(np.all(has))
 
     def judged():
-        bound = []  # (k,) per verdict geom: the check points' lower bound
-        for g in chunks.geoms:  # a geom's check points are one run (``_surface_points``)
-            idx = np.flatnonzero(robot.check_geom == g)
-            if len(idx) == 0:  # none: always judged
-                bound.append(jnp.full(q.shape[:1], -jnp.inf, dense.dtype))
-                continue
-            assert idx[-1] - idx[0] + 1 == len(idx), f"check points of geom {g}: not one run"
-            bound.append(jnp.min(dense[:, idx[0] : idx[-1] + 1], axis=-1) - robot.check_cover)
-        bound = jnp.stack(bound, -1)
+        # (k, G) per verdict geom, its check points' lower bound (one segment reduction; a geom
+        # without check points is always judged)
+        seg = np.searchsorted(chunks.geoms, robot.check_geom)
+        seg = np.where(np.isin(robot.check_geom, chunks.geoms), seg, len(chunks.geoms))
+        low = jax.ops.segment_min(dense.T, seg, num_segments=len(chunks.geoms) + 1)[:-1].T
+        bound = jnp.where(has, low - robot.check_cover, -jnp.inf)
         judge = bound < at  # (k, G)
         need = jnp.any(judge[:, chunks.geom_index], axis=0)  # (runs,)
         order = jnp.nonzero(need, size=len(need), fill_value=0)[0]

@@ -90,13 +90,16 @@ def driving_radius(robot: Robot, arm) -> jax.Array:
     return jnp.max(jnp.linalg.norm(robot.check_points(q)[:, :2], axis=-1))
 
 
-def stand_off(robot: Robot, static: Static, fld, p: Inputs, goal) -> jax.Array:
+def stand_off(robot: Robot, static: Static, fld, p: Inputs, goal) -> tuple[jax.Array, jax.Array]:
     """(dof,) where the way in to the docking pose ``goal`` starts: the goal backed away from the
     target along the floor by the most of ``BACK_OFF`` over which the straight line in, arm at
     its docking pose, is clear by ``CHECK_MARGIN`` (the line's samples lie apart): by the check
     points, and by the verdict's geometry, as the waypoints are judged, at the ``LINE_VERDICTS``
     samples closest among those the check points find clear (``goal`` itself when none is).
-    There the arm has unfolded in the open, and the last stretch is a straight line in."""
+    There the arm has unfolded in the open, and the last stretch is a straight line in.
+
+    Also returns () the clearance of ``p.start``, judged as a waypoint's is: in the same call of
+    ``judged_clearances`` as the line's samples (each call site compiles its own copy)."""
     away = goal[:2] - p.target[:2]
     heading = jnp.stack([jnp.cos(goal[2]), jnp.sin(goal[2])])
     norm = jnp.linalg.norm(away)
@@ -105,15 +108,17 @@ def stand_off(robot: Robot, static: Static, fld, p: Inputs, goal) -> jax.Array:
     s = jnp.linspace(0.0, BACK_OFF[-1], APPROACH_CHECKS, dtype=goal.dtype)
     line = jnp.tile(goal, (APPROACH_CHECKS, 1)).at[:, :2].add(s[:, None] * u)
     need = p.min_clearance + CHECK_MARGIN
-    points = clearances(robot, fld, p, line)
-    dense = jnp.min(points, -1)
+    qs = jnp.concatenate([line, p.start[None]])
+    points = clearances(robot, fld, p, qs)
+    dense = jnp.min(points[:-1], -1)
     _, idx = jax.lax.top_k(-jnp.where(dense >= need, dense, jnp.inf), LINE_VERDICTS)
-    exact = judged_clearances(robot, static, fld, p, line[idx], need, points[idx])
-    clear = dense.at[idx].min(exact) >= need
+    rows = jnp.append(idx, APPROACH_CHECKS)  # and the start's
+    exact = judged_clearances(robot, static, fld, p, qs[rows], need, points[rows])
+    clear = dense.at[idx].min(exact[:-1]) >= need
     clear = jnp.cumprod(clear.astype(jnp.int32)) > 0  # the line from the goal out, unbroken
     ok = jnp.all((s[None] > back[:, None] + 1e-6) | clear[None], axis=-1)
     d = jnp.max(jnp.where(ok, back, 0.0))
-    return goal.at[:2].add(d * u)
+    return goal.at[:2].add(d * u), exact[-1]
 
 
 @jax.named_scope("trajectory")
@@ -124,7 +129,7 @@ def trajectory(robot: Robot, static: Static, key, fld, p: Inputs, goal):
     Returns a ``Drive``."""
     w = p.params.weights
     score_fn = objective(static, p.params)
-    pre = stand_off(robot, static, fld, p, goal)
+    pre, start_clear = stand_off(robot, static, fld, p, goal)
     r_in = path.inscribed_radius(np.asarray(static.footprint))
     factor = path.floor_factor(static.voxel)
     floor = path.plan(  # the way to the stand-off: the last stretch in is a straight line
@@ -300,7 +305,6 @@ def trajectory(robot: Robot, static: Static, key, fld, p: Inputs, goal):
     # already there keep their state)
     steps = static.trajectory_steps
     keys = jax.random.split(key, steps)
-    start_clear = clearance(p.start[None])
     init = (
         jnp.int32(0),
         p.start,
