@@ -63,13 +63,20 @@ def forward(tree: Tree, qpos: jnp.ndarray) -> tuple[list[jnp.ndarray], list[jnp.
             p = jnp.asarray(body.pos, dtype)
             r = jnp.asarray(body.rot, dtype)
         else:
-            p_par, r_par = pos[body.parent], rot[body.parent]
-            p = p_par + r_par @ jnp.asarray(body.pos, dtype)
-            r = r_par @ jnp.asarray(body.rot, dtype)
+            # No products with a zero offset or an identity rotation (the usual MJCF body), and
+            # constant vectors as sums of columns: XLA:CPU makes each small product a kernel
+            # of its own, at each of the solver's kinematics sites (compile-cpu.json).
+            p, r = pos[body.parent], rot[body.parent]
+            if np.any(body.pos):
+                p = p + _times(r, body.pos)
+            if not np.array_equal(body.rot, np.eye(3)):
+                r = r @ jnp.asarray(body.rot, dtype)
         for j in body.joints:
             value = qpos[j.qpos_index] - j.qpos0
             if j.kind == SLIDE:
-                p = p + (r @ jnp.asarray(j.axis, dtype)) * value
+                p = p + _times(r, j.axis) * value
+            elif not np.any(j.anchor):  # about the body's origin, which stays where it is
+                r = r @ axis_rotation(j.axis, value)
             else:  # rotate about the anchor, which stays fixed in the world
                 anchor = jnp.asarray(j.anchor, dtype)
                 world_anchor = p + r @ anchor
@@ -78,6 +85,13 @@ def forward(tree: Tree, qpos: jnp.ndarray) -> tuple[list[jnp.ndarray], list[jnp.
         pos.append(p)
         rot.append(r)
     return pos, rot
+
+
+def _times(r: jnp.ndarray, v: np.ndarray) -> jnp.ndarray:
+    """``r @ v`` for a constant ``v`` (3,) as a sum of ``r``'s columns over the nonzero entries
+    of ``v``: elementwise work that fuses, where a product is a kernel of its own."""
+    terms = [r[:, k] * r.dtype.type(v[k]) for k in np.flatnonzero(v)]
+    return sum(terms[1:], terms[0]) if terms else jnp.zeros(3, r.dtype)
 
 
 def transform_points(
