@@ -70,6 +70,58 @@ def test_fk_matches_mujoco_c(name, backend, robots, kinematics_jit, free_base_ro
     np.testing.assert_allclose(np.asarray(kin.points), pts, atol=1e-5)
 
 
+# Every case the lean kinematics treats apart (kernels/fk.py): rotated bodies, hinges about an
+# anchor off the body's origin, tilted hinge and slide axes, offsets along several axes, a body
+# with two joints, a site on a rotated body.
+SKEWED_XML = """
+<mujoco model="skewed_arm">
+  <worldbody>
+    <body name="base_link">
+      <joint name="base_x" type="slide" axis="1 0 0"/>
+      <joint name="base_y" type="slide" axis="0 1 0"/>
+      <joint name="base_yaw" type="hinge" axis="0 0 1"/>
+      <geom type="box" pos="0 0 0.15" size="0.25 0.2 0.1"/>
+      <body name="l1" pos="0.1 0.05 0.4" euler="0.3 -0.2 0.5">
+        <joint name="j1" type="hinge" axis="0.3 0.5 0.8" pos="0.02 -0.03 0.05" range="-2 2"/>
+        <geom type="capsule" fromto="0 0 0 0 0 0.25" size="0.04"/>
+        <body name="l2" pos="0 0 0.25" quat="0.9 0.1 0.3 -0.2">
+          <joint name="j2" type="slide" axis="0.6 0 0.8" range="-0.1 0.2"/>
+          <joint name="j3" type="hinge" axis="0 -1 0" pos="0 0 0.04" range="-2 2"/>
+          <geom type="box" pos="0.1 0 0.02" size="0.1 0.03 0.02"/>
+          <body name="l3" pos="0.2 0 0">
+            <joint name="j4" type="hinge" axis="1 0 0" range="-2 2"/>
+            <geom type="sphere" pos="0.05 0.02 0" size="0.03"/>
+            <site name="tip" pos="0.08 0.01 -0.02" euler="0.1 0.2 0.3"/>
+          </body>
+        </body>
+      </body>
+    </body>
+  </worldbody>
+</mujoco>
+"""
+
+
+def test_lean_fk_matches_mujoco_c_on_rotated_bodies_anchors_and_tilted_axes():
+    """The lean kinematics leaves products out where offsets are zero, rotations the identity
+    or axes unit vectors: on a model with none of that, it still equals MuJoCo C."""
+    import jax
+
+    robot = mj.Robot.from_mjcf(SKEWED_XML, keypoint_sites=["tip"], name="skewed")
+    q = random_q(robot, 64, seed=3)
+    kin = jax.jit(robot.kinematics)(q)
+    kp, base, pts = mujoco_reference(robot, q)
+    np.testing.assert_allclose(np.asarray(kin.keypoints), kp, atol=1e-5)
+    np.testing.assert_allclose(np.asarray(kin.base), base, atol=1e-5)
+    np.testing.assert_allclose(np.asarray(kin.points), pts, atol=1e-5)
+    rot = np.asarray(jax.jit(robot.kinematics)(q).keypoint_rot)
+    m, d = robot.model, mujoco.MjData(robot.model)
+    for qi, ri in zip(q[:8], rot[:8], strict=True):
+        d.qpos[:] = robot.qpos0
+        d.qpos[robot.qpos_index] = qi
+        mujoco.mj_kinematics(m, d)
+        np.testing.assert_allclose(ri.reshape(-1, 9), d.site_xmat[robot.site_ids], atol=1e-5)
+
+
 def _pk_chain(robot):
     import pytorch_kinematics as pk
     import pytorch_kinematics.mjcf as pk_mjcf
