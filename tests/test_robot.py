@@ -103,7 +103,7 @@ SKEWED_XML = """
 
 def test_lean_fk_matches_mujoco_c_on_rotated_bodies_anchors_and_tilted_axes():
     """The lean kinematics leaves products out where offsets are zero, rotations the identity
-    or axes unit vectors: on a model with none of that, it still equals MuJoCo C."""
+    or axes unit vectors: on a model that also has the other cases, it equals MuJoCo C."""
     import jax
 
     robot = mj.Robot.from_mjcf(SKEWED_XML, keypoint_sites=["tip"], name="skewed")
@@ -113,7 +113,7 @@ def test_lean_fk_matches_mujoco_c_on_rotated_bodies_anchors_and_tilted_axes():
     np.testing.assert_allclose(np.asarray(kin.keypoints), kp, atol=1e-5)
     np.testing.assert_allclose(np.asarray(kin.base), base, atol=1e-5)
     np.testing.assert_allclose(np.asarray(kin.points), pts, atol=1e-5)
-    rot = np.asarray(jax.jit(robot.kinematics)(q).keypoint_rot)
+    rot = np.asarray(kin.keypoint_rot)
     m, d = robot.model, mujoco.MjData(robot.model)
     for qi, ri in zip(q[:8], rot[:8], strict=True):
         d.qpos[:] = robot.qpos0
