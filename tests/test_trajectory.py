@@ -144,9 +144,13 @@ def test_the_stand_off_backs_away_as_far_as_the_line_in_is_clear(stretch, post, 
         )
 
     assert line(back) >= CONFIG.min_clearance - tol
-    # the start's clearance, judged with the line: a lower bound of the reference's, and clear
+    # the start's clearance, judged with the line: the check points' bound (the start is clear),
+    # within their spacing below the reference's (the field reads at most ``far``)
     start = judge(np.asarray(prep.inputs.start, np.float64))["clearance"]
-    assert CONFIG.min_clearance + trajectory.CHECK_MARGIN <= float(start_clear) <= start + tol
+    low = min(start, float(prep.field.far)) - stretch.check_cover - tol
+    assert (
+        CONFIG.min_clearance + trajectory.CHECK_MARGIN <= low <= float(start_clear) <= start + tol
+    )
     longer = [b for b in trajectory.BACK_OFF if b > back + 1e-9]
     if longer:
         assert line(longer[0]) < CONFIG.min_clearance + trajectory.CHECK_MARGIN + tol
