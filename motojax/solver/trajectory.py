@@ -283,10 +283,10 @@ def trajectory(robot: Robot, static: Static, key, fld, p: Inputs, goal):
         spent = jnp.where(near, 0, len(ROUNDS) * n)  # objective evaluations
         return jnp.where(stay, prev, pick), jnp.where(stay, prev_clear, pick_clear), spent
 
-    def clearance(qs, dense=None):
+    def clearance(qs, dense):
         """() the clearance of configurations ``qs`` (k, dof): of each geom whose check points
         clear the scene by more than their spacing, that lower bound; of the others, the
-        verdict's (``judged_clearances``; ``dense``: the check points' distances, if known)."""
+        verdict's (``judged_clearances``; ``dense``: the check points' distances at ``qs``)."""
         at = p.min_clearance + CHECK_MARGIN
         return jnp.min(judged_clearances(robot, static, fld, p, qs, at, dense))
 
