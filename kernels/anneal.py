@@ -20,7 +20,7 @@ from functools import partial
 import jax
 import jax.numpy as jnp
 import optax
-from jax.scipy.special import gammaln
+from jax.scipy.special import erfinv, gammaln
 
 # Visits longer than this many box widths land on a fresh uniform point. SciPy caps visits at
 # 1e8 and folds them; in float32 a sum that large has no fractional bits left, so every capped
@@ -57,17 +57,27 @@ def visit_scale_log(temp: jax.Array, visit: float) -> jax.Array:
     return (q - 1.0) * (log_f4 - log_f6) / (3.0 - q)
 
 
-def visit_sample(
-    key: jax.Array, shape: tuple[int, ...], temp: jax.Array, visit: float, dtype=jnp.float32
-) -> jax.Array:
-    """Tsallis visits of the given shape at temperature ``temp`` (box units; may be inf).
+def normals(u: jax.Array) -> jax.Array:
+    """Standard normals from uniforms ``u`` in [0, 1), by the inverse CDF (as
+    ``jax.random.normal`` makes them): one random draw can feed normals and uniforms alike."""
+    lo = jnp.nextafter(jnp.asarray(-1.0, u.dtype), jnp.asarray(0.0, u.dtype))
+    return jnp.sqrt(jnp.asarray(2.0, u.dtype)) * erfinv(jnp.maximum(2 * u - 1, lo))
 
-    v = x sigma_x / |y|^{(q_v-1)/(3-q_v)} with x, y independent standard normals.
-    """
-    x, y = jax.random.normal(key, (2, *shape), dtype=dtype)
+
+def visits(x: jax.Array, y: jax.Array, temp: jax.Array, visit: float) -> jax.Array:
+    """Tsallis visits at temperature ``temp`` (box units; may be inf) from independent
+    standard normals ``x`` and ``y``: v = x sigma_x / |y|^{(q_v-1)/(3-q_v)}."""
     sigma = jnp.exp(visit_scale_log(temp, visit))
     den = jnp.exp((visit - 1.0) * jnp.log(jnp.abs(y)) / (3.0 - visit))
     return x * sigma / den
+
+
+def visit_sample(
+    key: jax.Array, shape: tuple[int, ...], temp: jax.Array, visit: float, dtype=jnp.float32
+) -> jax.Array:
+    """Tsallis visits of the given shape at temperature ``temp`` (``visits``)."""
+    x, y = normals(jax.random.uniform(key, (2, *shape), dtype=dtype))
+    return visits(x, y, temp, visit)
 
 
 def fold(u: jax.Array) -> jax.Array:
@@ -79,22 +89,36 @@ def fold(u: jax.Array) -> jax.Array:
     return jnp.clip(jnp.mod(u, 1.0), 0.0, 1.0)
 
 
+def proposal_uniforms(num: int, d: int) -> int:
+    """Uniforms per chain that ``propose_from`` reads for ``num`` proposals in ``d`` coordinates."""
+    return 3 * num * d + 1
+
+
 def propose(
     key: jax.Array, u: jax.Array, temp: jax.Array, visit: float, num_full: int, num: int
 ) -> jax.Array:
-    """Proposals for every chain, in box units: u (C, d) -> (C, num, d).
+    """Proposals for every chain, in box units: u (C, d) -> (C, num, d) (``propose_from``)."""
+    c, d = u.shape
+    unif = jax.random.uniform(key, (c, proposal_uniforms(num, d)), dtype=u.dtype)
+    return propose_from(unif, u, temp, visit, num_full, num)
+
+
+def propose_from(
+    unif: jax.Array, u: jax.Array, temp: jax.Array, visit: float, num_full: int, num: int
+) -> jax.Array:
+    """Proposals for every chain from the uniforms ``unif`` (C, ``proposal_uniforms``).
 
     The first ``num_full`` proposals move every coordinate, the others one coordinate each
     (cycling through the coordinates from a random offset per chain), like the two halves of
     SciPy's strategy chain, but all drawn at once from the chain's current point. Visits past
-    ``TAIL_LIMIT`` (or non-finite) land on a uniform point. Two random draws in all: on a CPU
-    every draw adds compile time, so they are shared.
+    ``TAIL_LIMIT`` (or non-finite) land on a uniform point. The caller draws every uniform of
+    a step at once: on a CPU each random draw site compiles a loop of its own.
     """
     c, d = u.shape
-    k_visit, k_unif = jax.random.split(key)
-    v = visit_sample(k_visit, (c, num, d), temp, visit, dtype=u.dtype)
-    unif = jax.random.uniform(k_unif, (c, num * d + 1), dtype=u.dtype)
-    fresh = unif[:, :-1].reshape(c, num, d)
+    n = num * d
+    x, y = normals(unif[:, : 2 * n].reshape(c, 2, num, d)).swapaxes(0, 1)
+    v = visits(x, y, temp, visit)
+    fresh = unif[:, 2 * n : 3 * n].reshape(c, num, d)
     moved = jnp.where(jnp.abs(v) <= TAIL_LIMIT, fold(u[:, None, :] + v), fresh)
     offset = jnp.floor(unif[:, -1:] * d).astype(jnp.int32)  # (C, 1)
     axis = (offset + jnp.arange(num)) % d  # (C, num)

@@ -246,7 +246,6 @@ def _best_proposal(x_prop: jax.Array, f_prop: jax.Array) -> tuple[jax.Array, jax
 
 def _anneal(key, state, objective, lower, upper, config) -> State:
     """One annealing step of every chain: propose, evaluate in one call, accept, track best."""
-    k_prop, k_acc = jax.random.split(key)
     t0, qv = config.initial_temp, config.visit
     restart = K.temperature(state.anneal_step, t0, qv) < config.restart_temp_ratio * t0
     # Re-annealing sends every chain back to the best point (better than SciPy's random
@@ -257,12 +256,14 @@ def _anneal(key, state, objective, lower, upper, config) -> State:
     f_cur = jnp.where(restart, state.best_f, state.f)
     temp = K.temperature(t, t0, qv)
     # Half full-vector, half single-coordinate visits, as in SciPy's chain.
-    num = config.proposals_per_chain
-    u = K.propose(k_prop, _to_box(x_cur, lower, upper), temp, qv, num // 2, num)
+    # One random draw for the step: proposals and acceptance (each draw site compiles a loop).
+    num, (c, d) = config.proposals_per_chain, x_cur.shape
+    unif = jax.random.uniform(key, (c, K.proposal_uniforms(num, d) + 1), x_cur.dtype)
+    u = K.propose_from(unif[:, :-1], _to_box(x_cur, lower, upper), temp, qv, num // 2, num)
     x_prop = _from_box(u, lower, upper)  # (C, P, d)
     x_new, f_new = _best_proposal(x_prop, objective(x_prop))
     p = K.accept_probability(f_new - f_cur, temp / (t + 1.0), config.accept)
-    take = (f_new < f_cur) | (jax.random.uniform(k_acc, f_new.shape, f_new.dtype) <= p)
+    take = (f_new < f_cur) | (unif[:, -1] <= p)
     x = jnp.where(take[:, None], x_new, x_cur)
     f = jnp.where(take, f_new, f_cur)
     state = state._replace(
@@ -392,16 +393,15 @@ def run_fn(
     """
     lower, upper = _bounds(lower, upper)
     objective = _bind(fn, args)
-    k_init, k_loop = jax.random.split(key)
-    state = init(k_init, fn, lower, upper, config, args=args, x0=x0)
+    # every key of the run in one split: the init's, then one per annealing step
+    keys = jax.random.split(key, config.max_steps + 1)
+    state = init(keys[0], fn, lower, upper, config, args=args, x0=x0)
     # Whether the best point is satisfactory is computed once per annealing step, in one place
     # of the program (each call site of ``satisfied`` compiles its own copy of the kinematics).
     check = satisfied is not None and config.hard_patience is not None
 
     def epoch(carry):
-        k, s, ok = carry
-        k, k_epoch = jax.random.split(k)
-        keys = jax.random.split(k_epoch, config.local_every)  # one per step of the epoch
+        s, ok = carry
         first = s.step
 
         def going(c) -> jax.Array:
@@ -409,20 +409,20 @@ def run_fn(
             return (s.step < first + config.local_every) & ~_done(s, config, ok)
 
         def anneal_step(c):
-            s = _anneal(keys[c[0].step - first], c[0], objective, lower, upper, config)
+            s = _anneal(keys[1 + c[0].step], c[0], objective, lower, upper, config)
             return s, (satisfied(s.best_x) if check else None)
 
         s, ok = jax.lax.while_loop(going, anneal_step, (s, ok))
         refined = _refine(s, objective, lower, upper, config)
         if check:  # a refinement that moved the best point leaves it unjudged until next step
             ok = ok & (refined.best_f >= s.best_f)
-        return k, refined, ok
+        return refined, ok
 
     def going(carry) -> jax.Array:
-        return ~_done(carry[1], config, carry[2])
+        return ~_done(carry[0], config, carry[1])
 
     ok0 = jnp.zeros((), bool) if check else None
-    _, state, _ = jax.lax.while_loop(going, epoch, (k_loop, state, ok0))
+    state, _ = jax.lax.while_loop(going, epoch, (state, ok0))
     return Result(
         x=state.best_x,
         f=state.best_f,

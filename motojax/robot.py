@@ -25,7 +25,7 @@ import io
 import logging
 import os
 from collections.abc import Sequence
-from functools import cached_property
+from functools import cached_property, partial
 from importlib import resources
 from typing import TYPE_CHECKING, NamedTuple
 
@@ -341,7 +341,7 @@ class Robot:
         """
         if backend not in ("lean", "mjx"):
             raise ValueError(f"backend must be 'lean' or 'mjx', got {backend!r}")
-        one = self._lean_one if backend == "lean" else self._mjx_one
+        one = partial(_lean, self) if backend == "lean" else self._mjx_one
         return _batched(lambda qi: _with_offsets(one(qi), offsets), q)
 
     def qpos(self, q: jax.Array) -> jax.Array:
@@ -391,12 +391,12 @@ class Robot:
 
     def check_points(self, q: jax.Array) -> jax.Array:
         """(..., N_check, 3) the dense verification points on the robot surface, world frame."""
+        return self.check_frames(q)[2]
 
-        def one(qi):
-            pos, rot = fk.forward(self.fk_tree, self.qpos(qi))
-            return fk.transform_points(pos, rot, self.check_segments)
-
-        return _batched(one, q)
+    def check_frames(self, q: jax.Array) -> tuple[jax.Array, jax.Array, jax.Array]:
+        """World poses of the ``fk_tree`` bodies, (..., B, 3) and (..., B, 3, 3), and the check
+        points (..., N_check, 3) at ``q`` (..., dof), from one kinematics pass."""
+        return _batched(partial(_check_frames, self), q)
 
     @cached_property
     def check_cover(self) -> float:
@@ -422,13 +422,8 @@ class Robot:
 
         The clearance of a pose is ``min(distance(points) - verdict_radii(voxel_size))``.
         """
-        segments = self.verdict_geometry(voxel_size).segments
-
-        def one(qi):
-            pos, rot = fk.forward(self.fk_tree, self.qpos(qi))
-            return fk.transform_points(pos, rot, segments)
-
-        return _batched(one, q)
+        self.verdict_geometry(voxel_size)  # checks the size
+        return _batched(partial(_verdict_points, self, float(voxel_size)), q)
 
     def verdict_radii(self, voxel_size: float) -> np.ndarray:
         """(M,) float32 radius of each verdict check sphere (0 for surface samples)."""
@@ -490,6 +485,26 @@ def _mjx():
     with contextlib.redirect_stdout(io.StringIO()):  # mjx prints when its optional warp is absent
         from mujoco import mjx
     return mjx
+
+
+# The kinematics of one configuration, jitted: the solver calls them at many sites, and each
+# jitted function is traced and lowered once per robot instead of once per site (XLA inlines
+# it everywhere, so the program is the same; benchmarks/results/compile-cpu.json).
+@partial(jax.jit, static_argnums=0)
+def _lean(robot: Robot, q: jax.Array) -> Kinematics:
+    return robot._lean_one(q)
+
+
+@partial(jax.jit, static_argnums=0)
+def _check_frames(robot: Robot, q: jax.Array):
+    pos, rot = fk.forward(robot.fk_tree, robot.qpos(q))
+    return jnp.stack(pos), jnp.stack(rot), fk.transform_points(pos, rot, robot.check_segments)
+
+
+@partial(jax.jit, static_argnums=(0, 1))
+def _verdict_points(robot: Robot, voxel_size: float, q: jax.Array) -> jax.Array:
+    pos, rot = fk.forward(robot.fk_tree, robot.qpos(q))
+    return fk.transform_points(pos, rot, robot.verdict_geometry(voxel_size).segments)
 
 
 def _batched(fn, q: jax.Array):

@@ -5,6 +5,7 @@ against SciPy's Dijkstra and distance transform."""
 
 from importlib import resources
 
+import jax
 import jax.numpy as jnp
 import numpy as np
 import pytest
@@ -330,3 +331,29 @@ def test_judged_clearances_decide_as_the_verdict_and_are_it_where_it_is_short(st
         judged[short & clear_of_band], exact[short & clear_of_band], atol=1e-6
     )
     assert np.all(judged <= exact + 0.002)  # elsewhere a lower bound
+
+
+def test_at_the_stand_off_the_arm_unfolds_by_straight_steps(stretch):
+    """The robot starts on the stand-off with its wrist far from the docking pose's (several
+    joint steps): the base stays put while the arm unfolds, one straight step at a time, then
+    the base drives straight in."""
+    scene = mj.Scene.from_points(_table(), voxel_size=VOXEL)
+    prep = mj.prepare(stretch, scene, mj.DockingProblem(TARGET), CONFIG)
+    goal = stretch.home()
+    goal[:3] = [1.2, 0.0, 0.0]
+    goal[-1] += 0.8  # the wrist: 3.2 joint steps
+    pre, _ = trajectory.stand_off(stretch, prep.static, prep.field, prep.inputs, jnp.asarray(goal))
+    start = np.r_[np.asarray(pre)[:3], stretch.home()[3:]].astype(np.float32)
+    p = build.inputs(stretch, CONFIG, TARGET, start, 0, None, fld=prep.field)
+    run = jax.jit(trajectory.trajectory, static_argnums=(0, 1))
+    drive = run(stretch, prep.static, jax.random.key(0), prep.field, p, jnp.asarray(goal))
+    traj = np.asarray(drive.waypoints)
+    assert bool(drive.reached)
+    steps = int(np.argmax(np.all(np.abs(traj - goal) < 1e-5, axis=1)))
+    unfold = int(np.ceil(0.8 / CONFIG.max_joint_step))
+    back = int(np.ceil(float(np.linalg.norm(goal[:2] - start[:2])) / CONFIG.max_base_step))
+    assert steps <= unfold + back
+    # the base leaves the stand-off only once the arm has unfolded
+    arm_done = np.abs(traj[:, -1] - goal[-1]) < 1e-5
+    moved = np.linalg.norm(traj[:, :2] - start[:2], axis=1) > 1e-4
+    assert not np.any(moved & ~arm_done)

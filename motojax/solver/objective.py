@@ -13,7 +13,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from motojax.kernels import costs, fk
+from motojax.kernels import costs
 from motojax.kernels import field as field_lib
 from motojax.kernels import region as region_lib
 from motojax.robot import Robot
@@ -92,11 +92,7 @@ def judged_clearances(robot: Robot, static: Static, fld, p: Inputs, q, at, dense
     """
     chunks = robot.verdict_geometry(static.voxel).chunks
 
-    def frames(qi):
-        pos, rot = fk.forward(robot.fk_tree, robot.qpos(qi))
-        return jnp.stack(pos), jnp.stack(rot), fk.transform_points(pos, rot, robot.check_segments)
-
-    pos, rot, pts = jax.vmap(frames)(q)
+    pos, rot, pts = robot.check_frames(q)
     if dense is None:
         dense = _outside_contact(fld, p, pts, field_lib.sample(fld, pts))
     lowest = jnp.min(dense, axis=-1) - robot.check_cover

@@ -12,9 +12,9 @@ taken with probability exp(-worse / temperature), the temperature falling each r
 proposals narrowing each round (the last is the local refinement). The pick is the best by
 score that the dense check points find clear at it and half way there (the best checked first,
 the next few only when it is not), judged at it and at ``BETWEEN`` of the move; when no move
-is clear the robot stays, and the next search spreads wider and weighs collisions more. Within
-one step of the stand-off, and on the way in, the pick is the straight step on, and after a
-refusal one joint alone moves on.
+is clear the robot stays, and the next search spreads wider and weighs collisions more. With
+the base within one step of the stand-off, and on the way in, the pick is the straight step on
+(there the arm finishes unfolding), and after a refusal one joint alone moves on.
 Progress is measured along the navigation function, so the base follows the cheapest way around
 obstacles instead of the straight line, and counts the larger of the base's and the yaw's steps
 left, so that the robot turns where there is room rather than at the goal. The arm stays at its
@@ -254,13 +254,15 @@ def trajectory(robot: Robot, static: Static, key, fld, p: Inputs, goal):
             i = jnp.argmin(jnp.where(gap <= 0, elite_f, 2 * STAY + gap))
             return elite[i], dense[:, i]
 
-        # Within one step of the stand-off, and on the way in, the pick is the straight step on;
-        # after each refused try one joint alone moves on (the one with most of its step left
-        # first, the next after another refusal): where the straight move sweeps the arm into
-        # the scene, turning first and lifting after may not. Where one problem runs alone, no
+        # With the base within one step of the stand-off, and on the way in, the pick is the
+        # straight step on, so the arm finishes unfolding there by straight steps (proposals
+        # stayed put: the floor's navigation function can rise steeply around its goal). After
+        # each refused try one joint alone moves on (the one with most of its step left first,
+        # the next after another refusal): where the straight move sweeps the arm into the
+        # scene, turning first and lifting after may not. Where one problem runs alone, no
         # proposals are searched there (``branch``).
         to_sub = delta(prev, sub)
-        near = jnp.all(jnp.abs(to_sub) <= p.step) | (phase == 1)
+        near = jnp.all(jnp.abs(to_sub[:3]) <= p.step[:3]) | (phase == 1)
         near = near & (stalled <= prev.shape[0])  # every joint refused: the proposals again
         scale = jnp.minimum(1.0, jnp.min(p.step / jnp.maximum(jnp.abs(to_sub), 1e-9)))
         order = jnp.argsort(-jnp.abs(to_sub) / p.step)
