@@ -357,3 +357,7 @@ def test_at_the_stand_off_the_arm_unfolds_by_straight_steps(stretch):
     arm_done = np.abs(traj[:, -1] - goal[-1]) < 1e-5
     moved = np.linalg.norm(traj[:, :2] - start[:2], axis=1) > 1e-4
     assert not np.any(moved & ~arm_done)
+    # every waypoint clear by the reference, within the verdict's bound at this voxel size
+    judge = reference.Judge(stretch, _table(), TARGET, contact_radius=CONFIG.contact_radius)
+    clear = np.array([judge(q)["clearance"] for q in traj[: steps + 1]])
+    assert clear.min() >= CONFIG.min_clearance - (VOXEL / 2 + 0.002), clear.round(3)
