@@ -31,6 +31,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
+from motojax.kernels import anneal as anneal_kernels
 from motojax.kernels import costs
 from motojax.robot import Robot
 from motojax.solver import path
@@ -193,19 +194,19 @@ def trajectory(robot: Robot, static: Static, key, fld, p: Inputs, goal):
             headings = prev + jnp.concatenate([ring, jnp.tile(rest, (HEADINGS, 1))], axis=-1)
             # the straight step on and staying put (clear when the last waypoint was)
             fixed = inside(jnp.concatenate([sub[None], prev[None], headings]))[:n]
-            keys = jax.random.split(k, len(ROUNDS))
+            # every round's noise and acceptance in one draw (each draw site compiles a loop)
+            unif = jax.random.uniform(k, (len(ROUNDS), n * prev.shape[0] + 1), prev.dtype)
 
             def round_(carry, xs):
                 centre, centre_f, elite, elite_f = carry
-                spread, temp, kr, first = xs
-                k_prop, k_accept = jax.random.split(kr)
-                noise = jax.random.normal(k_prop, (n, prev.shape[0]), prev.dtype)
+                spread, temp, u, first = xs
+                noise = anneal_kernels.normals(u[:-1]).reshape(n, prev.shape[0])
                 cand = inside(centre + jnp.minimum(spread * (1.0 + stalled), 1.0) * noise * p.step)
                 cand = jnp.where(first, cand.at[: len(fixed)].set(fixed), cand)
                 f = score(cand)
                 b = jnp.argmin(f)
                 worse = jnp.maximum(f[b] - centre_f, 0.0)
-                accept = jax.random.uniform(k_accept) < jnp.exp(-worse / temp)
+                accept = u[-1] < jnp.exp(-worse / temp)
                 centre, centre_f = (
                     jnp.where(accept, cand[b], centre),
                     jnp.where(accept, f[b], centre_f),
@@ -221,7 +222,7 @@ def trajectory(robot: Robot, static: Static, key, fld, p: Inputs, goal):
                 jnp.broadcast_to(prev, (DENSE_WAYPOINTS, prev.shape[0])),
                 jnp.full(DENSE_WAYPOINTS, jnp.inf, prev.dtype),
             )
-            xs = (jnp.asarray(ROUNDS, prev.dtype), temps, keys, jnp.arange(len(ROUNDS)) == 0)
+            xs = (jnp.asarray(ROUNDS, prev.dtype), temps, unif, jnp.arange(len(ROUNDS)) == 0)
             (_, _, elite, elite_f), _ = jax.lax.scan(round_, init, xs)
             # The best few get the check points' clearance at them and half way there (with a
             # margin for the points' spacing); staying put ranks last among the clear ones. The
