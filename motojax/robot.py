@@ -489,7 +489,7 @@ def _mjx():
 
 # The kinematics of one configuration, jitted: the solver calls them at many sites, and each
 # jitted function is traced and lowered once per robot instead of once per site (XLA inlines
-# it everywhere, so the program is the same; benchmarks/results/compile-cpu.json).
+# it everywhere; the kernels differ by a few percent; benchmarks/results/compile-cpu.json).
 @partial(jax.jit, static_argnums=0)
 def _lean(robot: Robot, q: jax.Array) -> Kinematics:
     return robot._lean_one(q)
