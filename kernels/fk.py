@@ -51,12 +51,13 @@ def axis_rotation(axis: np.ndarray, angle: jnp.ndarray) -> jnp.ndarray:
     return jnp.eye(3, dtype=angle.dtype) + jnp.sin(angle) * kx + (1.0 - jnp.cos(angle)) * (kx @ kx)
 
 
-def forward(tree: Tree, qpos: jnp.ndarray) -> tuple[list[jnp.ndarray], list[jnp.ndarray]]:
-    """World positions and rotations of every body of ``tree`` for one ``qpos`` (nq,).
+def forward(tree: Tree, qpos) -> tuple[list[jnp.ndarray], list[jnp.ndarray]]:
+    """World positions and rotations of every body of ``tree`` for one ``qpos`` (nq,): an array
+    or a sequence of scalars (``Robot.qpos_entries``: no scatter to build it).
 
     Returns two lists, (3,) positions and (3, 3) rotations, indexed like ``tree.bodies``.
     """
-    dtype = qpos.dtype
+    dtype = qpos[0].dtype
     pos, rot = [], []
     for body in tree.bodies:
         if body.parent < 0:

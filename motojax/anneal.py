@@ -161,12 +161,16 @@ class Result(NamedTuple):
     chains_f: jax.Array
 
 
-def _bind(fn: Objective, args: Any) -> Callable[[jax.Array], jax.Array]:
-    """The objective as a function of x alone, with NaN read as +inf."""
+def _bind(fn: Objective, args: Any, has_aux: bool = False) -> Callable[[jax.Array], Any]:
+    """The objective as a function of x alone, with NaN read as +inf (and, ``has_aux``, its
+    (cost, satisfied) pairs, a NaN cost not satisfied)."""
 
-    def objective(x: jax.Array) -> jax.Array:
-        f = fn(x) if args is None else fn(x, args)
-        return jnp.where(jnp.isnan(f), jnp.inf, f)
+    def objective(x: jax.Array):
+        out = fn(x) if args is None else fn(x, args)
+        f, ok = out if has_aux else (out, None)
+        bad = jnp.isnan(f)
+        f = jnp.where(bad, jnp.inf, f)
+        return (f, ok & ~bad) if has_aux else f
 
     return objective
 
@@ -207,6 +211,14 @@ def init(
     x0: optional warm start, (d,) or (k, d) with k <= num_chains; it replaces the first k
     chains (clipped into the box). Costs ``num_chains`` evaluations.
     """
+    x = _start_points(key, lower, upper, config, x0)
+    f = _bind(fn, args)(x)
+    i = jnp.argmin(f)
+    return _state(x, f, x[i], f[i], jnp.asarray(config.num_chains, jnp.int32))
+
+
+def _start_points(key, lower, upper, config: AnnealConfig, x0) -> jax.Array:
+    """(C, d) the chains' starting points (``init``), not evaluated."""
     lower, upper = _bounds(lower, upper)
     d = lower.shape[-1]
     u = jax.random.uniform(key, (config.num_chains, d), dtype=lower.dtype)
@@ -218,20 +230,22 @@ def init(
                 f"x0 must have shape (d,) or (k, d) with d = {d}, k <= num_chains, got {x0.shape}"
             )
         x = x.at[: x0.shape[0]].set(jnp.clip(x0, lower, upper))
-    f = _bind(fn, args)(x)
-    i = jnp.argmin(f)
+    return x
+
+
+def _state(x, f, best_x, best_f, evaluations) -> State:
     zero = jnp.zeros((), jnp.int32)
     return State(
         x=x,
         f=f,
-        best_x=x[i],
-        best_f=f[i],
+        best_x=best_x,
+        best_f=best_f,
         step=zero,
         anneal_step=zero,
         restarts=zero,
         stall=zero,
-        stall_f=f[i],
-        evaluations=jnp.asarray(config.num_chains, jnp.int32),
+        stall_f=best_f,
+        evaluations=evaluations,
         gradients=zero,
     )
 
@@ -244,8 +258,11 @@ def _best_proposal(x_prop: jax.Array, f_prop: jax.Array) -> tuple[jax.Array, jax
     return x, f
 
 
-def _anneal(key, state, objective, lower, upper, config) -> State:
-    """One annealing step of every chain: propose, evaluate in one call, accept, track best."""
+def _anneal(key, state, objective, lower, upper, config, ok=None):
+    """One annealing step of every chain: propose, evaluate in one call, accept, track best.
+
+    With ``ok`` (whether the best point so far is satisfactory), ``objective`` returns (cost,
+    satisfactory) pairs, and the step returns the new state and that of its best point."""
     t0, qv = config.initial_temp, config.visit
     restart = K.temperature(state.anneal_step, t0, qv) < config.restart_temp_ratio * t0
     # Re-annealing sends every chain back to the best point (better than SciPy's random
@@ -261,7 +278,12 @@ def _anneal(key, state, objective, lower, upper, config) -> State:
     unif = jax.random.uniform(key, (c, K.proposal_uniforms(num, d) + 1), x_cur.dtype)
     u = K.propose_from(unif[:, :-1], _to_box(x_cur, lower, upper), temp, qv, num // 2, num)
     x_prop = _from_box(u, lower, upper)  # (C, P, d)
-    x_new, f_new = _best_proposal(x_prop, objective(x_prop))
+    # a run's first step also scores each chain's starting point, its first proposal (``run``
+    # does not evaluate the starts apart: each call site compiles its own copy of ``fn``)
+    x_prop = x_prop.at[:, 0].set(jnp.where(state.step == 0, x_cur, x_prop[:, 0]))
+    scored = objective(x_prop)
+    f_prop, ok_prop = scored if ok is not None else (scored, None)
+    x_new, f_new = _best_proposal(x_prop, f_prop)
     p = K.accept_probability(f_new - f_cur, temp / (t + 1.0), config.accept)
     take = (f_new < f_cur) | (unif[:, -1] <= p)
     x = jnp.where(take[:, None], x_new, x_cur)
@@ -274,7 +296,14 @@ def _anneal(key, state, objective, lower, upper, config) -> State:
         restarts=state.restarts + restart,
         evaluations=state.evaluations + config.evaluations_per_step,
     )
-    return _track_best(state, x, f, config.tol, advance=1)
+    new = _track_best(state, x, f, config.tol, advance=1)
+    if ok is None:
+        return new
+    # a new best point is a chain's best proposal, taken this step (a chain never holds less
+    # than the best so far): its verdict came with its cost
+    ok_new = jnp.take_along_axis(ok_prop, jnp.argmin(f_prop, axis=1)[:, None], axis=1)[:, 0]
+    i = jnp.argmin(f)
+    return new, jnp.where(f[i] < state.best_f, ok_new[i], ok)
 
 
 def _track_best(state: State, x: jax.Array, f: jax.Array, tol: float, advance: int) -> State:
@@ -380,6 +409,7 @@ def run_fn(
     args: Any = None,
     x0: jax.Array | None = None,
     satisfied: Callable[[jax.Array], jax.Array] | None = None,
+    has_aux: bool = False,
 ) -> Result:
     """Anneal until ``max_steps`` or ``patience`` (un-jitted body of ``run``; jit or vmap it).
 
@@ -390,15 +420,26 @@ def run_fn(
     lower, upper: (d,) box bounds. x0: optional warm start(s), see ``init``.
     satisfied: optional ``x (d,) -> bool``: whether a best point is good enough to stop at
     ``patience``; otherwise ``config.hard_patience`` applies (see ``AnnealConfig``).
+    has_aux: ``fn`` returns (cost, satisfied) pairs, whether each point it scores is good
+    enough, in place of ``satisfied``: the verdict comes from the evaluation that scores the
+    point, where a separate ``satisfied`` compiles a copy of what the two share (a robot's
+    kinematics, say). A best point that a refinement moved counts as not satisfied until a
+    step improves on it.
     """
     lower, upper = _bounds(lower, upper)
-    objective = _bind(fn, args)
+    scored = _bind(fn, args, has_aux) if has_aux else None
+    objective = (lambda x: scored(x)[0]) if has_aux else _bind(fn, args)
     # every key of the run in one split: the init's, then one per annealing step
     keys = jax.random.split(key, config.max_steps + 1)
-    state = init(keys[0], fn, lower, upper, config, args=args, x0=x0)
+    # the starts are scored by the first step (``_anneal``), at no cost of their own
+    x = _start_points(keys[0], lower, upper, config, x0)
+    inf = jnp.full(
+        x.shape[:1], jnp.inf, jnp.result_type(x.dtype, jax.eval_shape(objective, x).dtype)
+    )
+    state = _state(x, inf, x[0], inf[0], jnp.zeros((), jnp.int32))
     # Whether the best point is satisfactory is computed once per annealing step, in one place
     # of the program (each call site of ``satisfied`` compiles its own copy of the kinematics).
-    check = satisfied is not None and config.hard_patience is not None
+    check = (has_aux or satisfied is not None) and config.hard_patience is not None
 
     def epoch(carry):
         s, ok = carry
@@ -409,7 +450,10 @@ def run_fn(
             return (s.step < first + config.local_every) & ~_done(s, config, ok)
 
         def anneal_step(c):
-            s = _anneal(keys[1 + c[0].step], c[0], objective, lower, upper, config)
+            key = keys[1 + c[0].step]
+            if check and has_aux:
+                return _anneal(key, c[0], scored, lower, upper, config, ok=c[1])
+            s = _anneal(key, c[0], objective, lower, upper, config)
             return s, (satisfied(s.best_x) if check else None)
 
         s, ok = jax.lax.while_loop(going, anneal_step, (s, ok))
@@ -436,7 +480,7 @@ def run_fn(
     )
 
 
-run = jax.jit(run_fn, static_argnames=("fn", "config", "satisfied"))
+run = jax.jit(run_fn, static_argnames=("fn", "config", "satisfied", "has_aux"))
 run.__doc__ = """Compiled ``run_fn``: ``run(key, fn, lower, upper, config, *, args, x0) -> Result``.
 
 ``fn`` and ``config`` are static; everything else is traced, so new bounds, data (``args``) or

@@ -97,9 +97,11 @@ def check_region(region: Any) -> None:
         )
 
 
-# The docking annealer on the touch manifold: a short search with Adam refinements that stops
-# early once its best pose looks feasible (the generic AnnealConfig defaults are SciPy's, for
-# long runs on small problems); see benchmarks/results/generalisation-cpu.json.
+# The docking annealer on the touch manifold: a short search that stops early once its best
+# pose looks feasible (the generic AnnealConfig defaults are SciPy's, for long runs on small
+# problems); see benchmarks/results/generalisation-cpu.json. No local refinements during the
+# search: the polish after it descends from its best points (each gradient site compiles a copy
+# of the objective; compile-cpu.json), and local_lr is the polish's wide first step.
 DOCKING_ANNEAL = AnnealConfig(
     num_chains=16,
     proposals_per_chain=16,
@@ -110,7 +112,7 @@ DOCKING_ANNEAL = AnnealConfig(
     initial_temp=50.0,
     local_every=10,
     local_steps=10,
-    local_chains=4,
+    local_chains=0,
     local_method="adam",
     local_lr=0.01,
 )

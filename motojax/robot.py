@@ -350,6 +350,14 @@ class Robot:
         full = jnp.broadcast_to(jnp.asarray(self.qpos0, q.dtype), q.shape[:-1] + self.qpos0.shape)
         return full.at[..., self.qpos_index].set(q)
 
+    def qpos_entries(self, q: jax.Array) -> list[jax.Array]:
+        """The qpos of one configuration ``q`` (dof,) as nq scalars, held joints at ``qpos0``:
+        static reads of ``q``, where ``qpos``'s scatter is a kernel of its own at each of the
+        solver's kinematics sites (benchmarks/results/compile-cpu.json)."""
+        at = dict(zip(self.qpos_index.tolist(), range(self.dof), strict=True))
+        held = [jnp.asarray(v, q.dtype) for v in self.qpos0]
+        return [q[at[a]] if a in at else held[a] for a in range(len(held))]
+
     @cached_property
     def mjx_model(self) -> mjx.Model:
         """The kinematic MJX model on device (made on first use: the solver does not need it)."""
@@ -369,7 +377,7 @@ class Robot:
         )
 
     def _lean_one(self, q: jax.Array, segments=None) -> Kinematics:
-        pos, rot = fk.forward(self.fk_tree, self.qpos(q))
+        pos, rot = fk.forward(self.fk_tree, self.qpos_entries(q))
         site_rot = jnp.stack([rot[b] @ self._site_rot[k] for k, b in enumerate(self._site_body)])
         site_pos = jnp.stack(
             [pos[b] + rot[b] @ self._site_pos[k] for k, b in enumerate(self._site_body)]
@@ -497,13 +505,13 @@ def _lean(robot: Robot, q: jax.Array) -> Kinematics:
 
 @partial(jax.jit, static_argnums=0)
 def _check_frames(robot: Robot, q: jax.Array):
-    pos, rot = fk.forward(robot.fk_tree, robot.qpos(q))
+    pos, rot = fk.forward(robot.fk_tree, robot.qpos_entries(q))
     return jnp.stack(pos), jnp.stack(rot), fk.transform_points(pos, rot, robot.check_segments)
 
 
 @partial(jax.jit, static_argnums=(0, 1))
 def _verdict_points(robot: Robot, voxel_size: float, q: jax.Array) -> jax.Array:
-    pos, rot = fk.forward(robot.fk_tree, robot.qpos(q))
+    pos, rot = fk.forward(robot.fk_tree, robot.qpos_entries(q))
     return fk.transform_points(pos, rot, robot.verdict_geometry(voxel_size).segments)
 
 

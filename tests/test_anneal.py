@@ -317,7 +317,8 @@ def test_annealing_counts_its_evaluations_exactly():
     res = anneal.run(jax.random.key(0), fn, LOWER, UPPER, config)
     jax.block_until_ready(res)
     assert int(res.steps) == 20 and int(res.gradients) == 0
-    assert int(res.evaluations) == sum(calls) == 4 + 20 * 4 * 8
+    # the chains' starts are scored as the first step's first proposals, not apart
+    assert int(res.evaluations) == sum(calls) == 20 * 4 * 8
 
 
 def test_non_finite_costs_and_gradients_are_survived():
@@ -354,3 +355,50 @@ def test_non_finite_costs_and_gradients_are_survived():
 def test_invalid_config_names_the_field(field, value):
     with pytest.raises(ValueError, match=f"^{field} .*{re.escape(repr(value))}"):
         anneal.AnnealConfig(**{field: value})
+
+
+# ------------------------------------------------------------------ stopping when satisfied
+
+_STOP = dict(num_chains=8, proposals_per_chain=8, max_steps=60, local_chains=0, tol=1e-3)
+
+
+def _stop_run(config, **kw):
+    fn = functools.partial(rastrigin, xp=jnp)
+    low, high = -5.12 * jnp.ones(3), 5.12 * jnp.ones(3)
+    return jax.block_until_ready(anneal.run(jax.random.key(3), fn, low, high, config, **kw))
+
+
+def _same(a, b):
+    assert int(a.steps) == int(b.steps)
+    np.testing.assert_array_equal(np.asarray(a.x), np.asarray(b.x))
+
+
+def test_a_satisfied_best_stops_at_patience_else_at_hard_patience():
+    config = anneal.AnnealConfig(**_STOP, patience=3, hard_patience=25)
+    never = _stop_run(config, satisfied=lambda x: jnp.bool_(False))
+    always = _stop_run(config, satisfied=lambda x: jnp.bool_(True))
+    # the reference: the same runs with one patience and no predicate
+    _same(never, _stop_run(anneal.AnnealConfig(**_STOP, patience=25)))
+    _same(always, _stop_run(anneal.AnnealConfig(**_STOP, patience=3)))
+    assert int(always.steps) < int(never.steps)
+
+
+def test_verdicts_that_come_with_the_costs_stop_the_run_as_a_predicate_does():
+    config = anneal.AnnealConfig(**_STOP, patience=3, hard_patience=25)
+
+    def near(x):  # satisfied near the global minimum only: the first bests are not
+        return jnp.linalg.norm(x, axis=-1) < 0.5
+
+    def scored(x):
+        return rastrigin(x, jnp), near(x)
+
+    by_predicate = _stop_run(config, satisfied=near)
+    fn_low, fn_high = -5.12 * jnp.ones(3), 5.12 * jnp.ones(3)
+    with_aux = jax.block_until_ready(
+        anneal.run(jax.random.key(3), scored, fn_low, fn_high, config, has_aux=True)
+    )
+    _same(by_predicate, with_aux)
+    assert int(with_aux.evaluations) == int(by_predicate.evaluations)
+    never = _stop_run(config, satisfied=lambda x: jnp.bool_(False))
+    always = _stop_run(config, satisfied=lambda x: jnp.bool_(True))
+    assert int(always.steps) < int(with_aux.steps) < int(never.steps)

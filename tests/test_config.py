@@ -30,7 +30,8 @@ def test_the_budget_lives_once_in_the_anneal_config():
     assert custom.max_steps == 77
     shortcut = mj.SolverConfig(max_steps=12, patience=3)
     assert (shortcut.anneal.max_steps, shortcut.anneal.patience) == (12, 3)
-    few = mj.SolverConfig(num_chains=4)  # fewer chains than the default refines: all refined
+    refined = mj.AnnealConfig(num_chains=16, local_chains=8)
+    few = mj.SolverConfig(anneal=refined, num_chains=4)  # fewer chains than refined: all are
     assert few.anneal.local_chains == 4
 
 

@@ -116,7 +116,10 @@ def test_result_fields_are_consistent(stretch, family_scenes, family_results, co
     assert res.radius == pytest.approx(np.linalg.norm(kp[:2] - res.q[:2]), abs=1e-5)
     assert set(res.terms) == {"keypoint", "collision", "smoothness", "margin", "region"}
     assert res.cost == pytest.approx(sum(res.terms.values()), rel=1e-5)
-    assert res.stats["evaluations"] >= 4096 and res.stats["compile_seconds"] >= 0
+    # every annealing step scores each chain's proposals; the later stages spend more
+    per_step = config.anneal.evaluations_per_step
+    assert res.stats["evaluations"] > res.stats["annealing_steps"] * per_step > 0
+    assert res.stats["compile_seconds"] >= 0
 
 
 def test_trajectory_respects_step_limits(stretch, family_scenes, family_results, config):

@@ -77,30 +77,27 @@ def anneal(robot: Robot, static: Static, key, fn, fld, p: Inputs) -> annealer.Re
         def place(x):
             return touch.place(robot, static, p, x)
 
+    def scored(x):  # one placement and kinematics for both (XLA merges the common part)
+        q = place(x)
+        return fn(q), looks_feasible(robot, fld, p, q)
+
     x0 = jnp.clip(p.start[-lower.shape[0] :], lower, upper)
-    res = annealer.run_fn(
-        key,
-        lambda x: fn(place(x)),
-        lower,
-        upper,
-        static.anneal,
-        x0=x0,
-        satisfied=lambda x: looks_feasible(robot, fld, p, place(x)),
-    )
+    res = annealer.run_fn(key, scored, lower, upper, static.anneal, x0=x0, has_aux=True)
     placed = place(jnp.concatenate([res.x[None], res.chains_x]))  # one copy of place
     return res._replace(x=placed[0], chains_x=placed[1:])
 
 
 def looks_feasible(robot: Robot, fld, p: Inputs, q) -> jax.Array:
-    """() the verdict's criteria on the optimiser's own query points (cheap, approximate):
-    reach, radius, and clearance of the query spheres outside the contact region."""
+    """(...) the verdict's criteria on the optimiser's own query points at ``q`` (..., dof)
+    (cheap, approximate): reach, radius, and clearance of the query spheres outside the
+    contact region, the collision term's spheres on the same field."""
     kin = robot.kinematics(q, offsets=p.offsets)
-    reach = costs.safe_norm(kin.keypoints[p.arm] - p.target)
-    r = horizontal_radius(kin.keypoints, kin.base)[p.arm]
+    reach = costs.safe_norm(kin.keypoints[..., p.arm, :] - p.target)
+    r = horizontal_radius(kin.keypoints, kin.base)[..., p.arm]
     contact = p.params.contact_radius
     pts, radii, away = costs.outside_contact(kin.points, p.point_radii, p.target, contact)
     d = field_lib.sample(fld, pts) - radii
-    clear = jnp.min(jnp.where(away, d, fld.far))
+    clear = jnp.min(jnp.where(away, d, fld.far), axis=-1)
     radius_ok = (r >= p.params.r_min) & (r <= p.params.r_max)
     return (reach <= p.reach_tol) & (clear >= p.min_clearance) & radius_ok
 
