@@ -2,11 +2,12 @@
 on its own and timed: one problem unbatched, as a CPU solve runs it, or B problems vmapped, as an
 accelerator's pass runs them (a CPU runs a batch one problem after another).
 
-Stages, in the solver's order: ``anneal`` (the annealer on the coarse field, its periodic local
-search included), ``anneal_step`` (one annealing step of num_chains x proposals_per_chain
-proposals: the anneal's time at ``max_steps`` 1 and 5, differenced), ``polish`` (the two-step-size
-descent from the best chains), ``repair`` (the verdict on the dense check points, and the
-descent on the criteria), ``trajectory`` (Algorithm 1's waypoints) and ``total`` (the whole
+Stages, in the solver's order: ``anneal`` (the annealer on the coarse field, its local search
+included where the config has one), ``anneal_step`` (one annealing step of num_chains x
+proposals_per_chain proposals: the anneal's time at ``max_steps`` 1 and 5, differenced),
+``polish`` (the two-step-size descent from the best chains), ``repair`` (``stages.judge``: the
+verdicts of the polished pose, of its repair and of the alternatives, and the repair's descent
+on the criteria), ``trajectory`` (Algorithm 1's waypoints) and ``total`` (the whole
 ``dock_one``, as the solver runs it). The shares are stage time over ``total``. B = 1 rows are
 medians over ``ALONE`` problems solved one at a time (``share_max``: the largest of their
 shares), and the ``mj.solve`` row the median wall time of a warm ``mj.solve`` of each (what a
@@ -62,9 +63,7 @@ def stage_functions(robot, static, alone: bool) -> dict[str, Any]:
         return stages.polish(objective.scorers(robot, static, fld, p)[0], res, p, static)[0]
 
     def verdict(fld, p, res, q):  # the verdict, the repair descent where it fails, the judge
-        answer = stages.verify(robot, static, fld, p, q)
-        fixed, _ = stages.repair(robot, static, fld, p, answer)
-        return stages.judge(robot, static, fld, p, answer, fixed, res)[0]
+        return stages.judge(robot, static, fld, p, q, res)[0]
 
     def repair(fld, p, res, q):
         return verdict(fld, p, res, q).q

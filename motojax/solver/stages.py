@@ -1,7 +1,7 @@
 """The device stages of one docking solve, each a pure function under ``jax.named_scope``, and
 ``dock_one``, their chain:
 
-    anneal -> polish -> verify -> repair -> judge (the repaired pose, the alternatives)
+    anneal -> polish -> judge (verify, repair, verify the repair and the alternatives)
            -> trajectory
 
 ``verify`` is also the verdict of any given pose (``mj.verify``, ``mj.prepare``).
@@ -43,9 +43,7 @@ def dock_one(robot: Robot, static: Static, key, fld, p: Inputs) -> Answer:
     fn, coarse_fn = scorers(robot, static, fld, p)
     res = anneal(robot, static, k_anneal, coarse_fn, coarse(fld, static.coarsen), p)
     q, polish_evals = polish(fn, res, p, static)
-    answer = verify(robot, static, fld, p, q)
-    fixed, repair_evals = repair(robot, static, fld, p, answer)
-    answer, chains = judge(robot, static, fld, p, answer, fixed, res)
+    answer, chains, repair_evals = judge(robot, static, fld, p, q, res)
     drive = trajectory(robot, static, k_traj, fld, p, answer.q)
     found, blocked_at = drive.floor.found, drive.floor.blocked_at
     answer = with_verdict(answer._replace(path_found=found, blocked_at=blocked_at), p)
@@ -156,26 +154,44 @@ def repair(robot: Robot, static: Static, fld, p: Inputs, answer: Answer):
 
 
 @jax.named_scope("judge")
-def judge(robot: Robot, static: Static, fld, p: Inputs, answer: Answer, fixed, res):
-    """The verdicts of the repaired pose ``fixed`` and of the best other annealing chains, in
-    one vmapped ``verify`` (each call site compiles its own copy of the verdict). Returns the
-    answer and the chains' answers (at least ``build.FALLBACK_CHAINS`` of them, capped at the
-    chains there are; the host keeps the feasible, distinct ones as alternatives). The answer
-    is the best pose where it is feasible, else its repair where that is, else the cheapest
-    feasible chain end: the optimiser's coarse query points can rank a pose first whose exact
-    geometry misses the verdict."""
+def judge(robot: Robot, static: Static, fld, p: Inputs, q, res: annealer.Result):
+    """The verdicts of the polished pose ``q``, of its repair where it misses one (``repair``)
+    and of the best other annealing chains. Returns the answer, the chains' answers (at least
+    ``build.FALLBACK_CHAINS`` of them, capped at the chains there are; the host keeps the
+    feasible, distinct ones as alternatives) and the repair's evaluations. The answer is ``q``'s
+    where it is feasible, else its repair's where that is, else the cheapest feasible chain
+    end's: the optimiser's coarse query points can rank a pose first whose exact geometry
+    misses the verdict.
+
+    Every verdict comes from one vmapped ``verify`` (each call site compiles its own copy of the
+    verdict), in two rounds: ``q`` with the chains, then the repair with them again."""
     _, idx = jax.lax.top_k(-res.chains_f, static.alternatives)
-    poses = jnp.concatenate([fixed[None], _wrap_yaw(res.chains_x[idx])])
-    judged = jax.vmap(lambda qi: verify(robot, static, fld, p, qi))(poses)
+    others = _wrap_yaw(res.chains_x[idx])
+
+    def round_(carry, first):
+        pose, evals = carry
+        judged = jax.vmap(lambda qi: verify(robot, static, fld, p, qi))(
+            jnp.concatenate([pose[None], others])
+        )
+        mine = jax.tree.map(lambda a: a[0], judged)
+        # the round index is not batched: the second round's repair does not run, in a batch too
+        fixed, spent = jax.lax.cond(
+            first, lambda: repair(robot, static, fld, p, mine), lambda: (pose, jnp.int32(0))
+        )
+        return (fixed, evals + spent), judged
+
+    (_, evals), judged = jax.lax.scan(round_, (q, jnp.int32(0)), jnp.asarray([True, False]))
 
     def take(use, other, a):
         return jax.tree.map(partial(jnp.where, use & ~a.feasible), other, a)
 
-    answer = take(judged.feasible[0], jax.tree.map(lambda a: a[0], judged), answer)
-    chains = jax.tree.map(lambda a: a[1:], judged)
+    answer = jax.tree.map(lambda a: a[0, 0], judged)
+    fixed = jax.tree.map(lambda a: a[1, 0], judged)
+    answer = take(fixed.feasible, fixed, answer)
+    chains = jax.tree.map(lambda a: a[1, 1:], judged)
     best = jnp.argmin(jnp.where(chains.feasible, chains.cost, jnp.inf))
     answer = take(chains.feasible[best], jax.tree.map(lambda a: a[best], chains), answer)
-    return answer, chains
+    return answer, chains, evals
 
 
 @jax.named_scope("verify")
