@@ -362,8 +362,8 @@ def test_invalid_config_names_the_field(field, value):
 _STOP = dict(num_chains=8, proposals_per_chain=8, max_steps=60, local_chains=0, tol=1e-3)
 
 
-def _stop_run(config, **kw):
-    fn = functools.partial(rastrigin, xp=jnp)
+def _stop_run(config, fn=None, **kw):
+    fn = fn or functools.partial(rastrigin, xp=jnp)
     low, high = -5.12 * jnp.ones(3), 5.12 * jnp.ones(3)
     return jax.block_until_ready(anneal.run(jax.random.key(3), fn, low, high, config, **kw))
 
@@ -393,10 +393,7 @@ def test_verdicts_that_come_with_the_costs_stop_the_run_as_a_predicate_does():
         return rastrigin(x, jnp), near(x)
 
     by_predicate = _stop_run(config, satisfied=near)
-    fn_low, fn_high = -5.12 * jnp.ones(3), 5.12 * jnp.ones(3)
-    with_aux = jax.block_until_ready(
-        anneal.run(jax.random.key(3), scored, fn_low, fn_high, config, has_aux=True)
-    )
+    with_aux = _stop_run(config, fn=scored, has_aux=True)
     _same(by_predicate, with_aux)
     assert int(with_aux.evaluations) == int(by_predicate.evaluations)
     never = _stop_run(config, satisfied=lambda x: jnp.bool_(False))
