@@ -33,6 +33,11 @@ def pytest_unconfigure(config):
         shutil.rmtree(TEST_CACHE_DIR, ignore_errors=True)
 
 
+# A small solver config (JSON-ready, for subprocesses too). The modules that solve with it at
+# one voxel size share one compiled program: the suite's time goes to compiles.
+SMALL = {"num_chains": 16, "proposals_per_chain": 32, "max_steps": 10, "trajectory_steps": 4}
+
+
 @pytest.fixture(scope="session")
 def stretch():
     return mj.load_robot("stretch")

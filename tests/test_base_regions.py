@@ -8,6 +8,7 @@ from motojax import scenes
 from motojax.region import BaseRegion
 
 BOUNDS = np.array([[-2.6, -2.6, 0.0], [2.6, 2.6, 2.0]])
+VOXEL = 0.02  # with the default config: test_solver's program
 
 
 def _grid(x, y, z):
@@ -24,7 +25,7 @@ def low_wall():
         np.arange(0.25, 0.35, 0.02), np.arange(-0.05, 0.05, 0.02), np.arange(0.04, 0.7, 0.02)
     )
     scene = mj.Scene.from_points(
-        np.concatenate([wall, floor, post]), voxel_size=0.04, bounds=BOUNDS
+        np.concatenate([wall, floor, post]), voxel_size=VOXEL, bounds=BOUNDS
     )
     return scene, np.array([0.25, 0.0, 0.65])
 
@@ -45,7 +46,7 @@ def test_never_docks_over_unscanned_floor(stretch, low_wall):
 
 def test_keep_out_polygon_is_respected(stretch):
     ps = scenes.generate("table_room", 1)
-    scene = mj.Scene.from_points(ps.points, voxel_size=0.04, bounds=BOUNDS)
+    scene = mj.Scene.from_points(ps.points, voxel_size=VOXEL, bounds=BOUNDS)
     target = ps.targets[1]
     first = mj.solve(stretch, scene, mj.DockingProblem(target, base_region="anywhere"))
     angle = np.linspace(0, 2 * np.pi, 24, endpoint=False)
@@ -59,7 +60,7 @@ def test_keep_out_polygon_is_respected(stretch):
 
 def test_report_and_alternatives(stretch):
     ps = scenes.generate("kitchen", 0)
-    scene = mj.Scene.from_points(ps.points, voxel_size=0.04, bounds=BOUNDS)
+    scene = mj.Scene.from_points(ps.points, voxel_size=VOXEL, bounds=BOUNDS)
     config = mj.SolverConfig()
     res = mj.solve(stretch, scene, mj.DockingProblem(ps.targets[0]), config)
     rep = res.report

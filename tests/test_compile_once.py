@@ -8,20 +8,11 @@ import sys
 import jax
 import numpy as np
 import pytest
+from conftest import SMALL  # voxel 0.04: test_pipeline's program
 
 import motojax as mj
 from motojax import _cache, scenes, solver
 from motojax.scene import bucket
-
-SMALL = dict(
-    num_chains=8,
-    proposals_per_chain=16,
-    max_steps=6,
-    trajectory_steps=4,
-    anneal=mj.AnnealConfig(
-        **{**vars(mj.SolverConfig().anneal), "local_chains": 2, "local_steps": 5}
-    ),
-)
 
 QUICK = dict(  # JSON-ready: passed to a subprocess
     num_chains=8,

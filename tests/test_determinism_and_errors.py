@@ -21,6 +21,7 @@ from typing import NamedTuple
 import jax
 import numpy as np
 import pytest
+from conftest import SMALL
 
 import motojax as mj
 from motojax import _cache, scenes, solver
@@ -30,7 +31,6 @@ from motojax.solver.inputs import Answer
 
 BOUNDS = np.array([[-2.6, -2.6, 0.0], [2.6, 2.6, 2.0]])  # test_solver's grid: one program
 VOXEL = 0.02
-SMALL = {"num_chains": 16, "proposals_per_chain": 32, "max_steps": 10, "trajectory_steps": 4}
 SUBPROCESS_TIMEOUT = 560
 BACKEND_COMPILE = "/jax/core/compile/backend_compile_duration"
 

@@ -8,12 +8,11 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 import pytest
+from conftest import SMALL  # voxel 0.04: test_compile_once's program
 
 import motojax as mj
 from motojax import scenes
 from motojax.solver import criteria
-
-SMALL = dict(num_chains=16, proposals_per_chain=32, max_steps=10, trajectory_steps=12)
 
 
 @pytest.fixture(scope="module")
@@ -90,7 +89,7 @@ def test_an_extra_term_reaches_every_trajectory_waypoint(stretch, counter):
         return 1e3 * jax.nn.relu(q[..., 1] - y0)
 
     problem = mj.DockingProblem(target, start=start)
-    config = mj.SolverConfig(**SMALL)
+    config = mj.SolverConfig(**{**SMALL, "trajectory_steps": 12})  # a program of its own anyway
     res = mj.solve(stretch, scene, problem, config, extra_terms={"keep_out": keep_out})
     assert "keep_out" in res.terms
     assert res.base[1] <= y0 + 1e-3
@@ -127,6 +126,8 @@ def test_per_problem_seeds_give_each_problem_its_own_answer(stretch, counter):
     ps, scene = counter
     config = mj.SolverConfig(**SMALL)
     targets = ps.targets[:2]
+    # a world per problem: each gets mj.solve's field window, so the single solves' program
+    scene = [scene, scene]
     batch = mj.solve_batch(stretch, scene, targets, config=config, seed=[7, 3])
     seven = mj.solve_batch(stretch, scene, targets, config=config, seed=7)[0]
     three = mj.solve_batch(stretch, scene, targets[::-1], config=config, seed=3)[0]

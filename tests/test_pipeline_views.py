@@ -10,6 +10,7 @@ import json
 import numpy as np
 import open3d as o3d
 import pytest
+from conftest import SMALL
 from PIL import Image
 
 import motojax as mj
@@ -19,7 +20,6 @@ from motojax import pipeline
 WIDTH, HEIGHT = 160, 120
 K_CAM = np.array([[140.0, 0, (WIDTH - 1) / 2], [0, 140.0, (HEIGHT - 1) / 2], [0, 0, 1]])
 TAU = 0.03
-SMALL = dict(num_chains=16, proposals_per_chain=32, max_steps=10, trajectory_steps=4)
 SCENE, TARGET = "table_room", "mug_side"
 
 
