@@ -129,7 +129,7 @@ def test_the_stand_off_backs_away_as_far_as_the_line_in_is_clear(stretch, post, 
     prep = mj.prepare(stretch, scene, mj.DockingProblem(TARGET), CONFIG)
     goal = stretch.home()
     goal[:3] = [1.2, 0.0, 0.0]  # the target lies along +x: backing away is along -x
-    pre, start_clear = trajectory.stand_off(
+    pre, start_clear, _ = trajectory.stand_off(
         stretch, prep.static, prep.field, prep.inputs, jnp.asarray(goal)
     )
     pre = np.asarray(pre)
@@ -342,7 +342,7 @@ def test_at_the_stand_off_the_arm_unfolds_by_straight_steps(stretch):
     goal = stretch.home()
     goal[:3] = [1.2, 0.0, 0.0]
     goal[-1] += 0.8  # the wrist: 3.2 joint steps
-    pre, _ = trajectory.stand_off(stretch, prep.static, prep.field, prep.inputs, jnp.asarray(goal))
+    pre = trajectory.stand_off(stretch, prep.static, prep.field, prep.inputs, jnp.asarray(goal))[0]
     start = np.r_[np.asarray(pre)[:3], stretch.home()[3:]].astype(np.float32)
     p = build.inputs(stretch, CONFIG, TARGET, start, 0, None, fld=prep.field)
     run = jax.jit(trajectory.trajectory, static_argnums=(0, 1))
@@ -361,3 +361,21 @@ def test_at_the_stand_off_the_arm_unfolds_by_straight_steps(stretch):
     judge = reference.Judge(stretch, _table(), TARGET, contact_radius=CONFIG.contact_radius)
     clear = np.array([judge(q)["clearance"] for q in traj[: steps + 1]])
     assert clear.min() >= CONFIG.min_clearance - (VOXEL / 2 + 0.002), clear.round(3)
+    # The window moved k voxels towards the start, the scene read as before, so that its edge
+    # lies between where the robot's points start and end (same shapes: no new compile): each
+    # waypoint says whether its check points lie inside it.
+    low_x = [np.asarray(stretch.check_points(q))[:, 0].min() for q in (start, goal)]
+    assert low_x[0] < low_x[1] - 0.1
+    k = int(round((float(prep.field.origin[0]) - np.mean(low_x)) / VOXEL))
+    far = jnp.full((k, *prep.field.values.shape[1:]), prep.field.far)
+    fld = prep.field._replace(
+        values=jnp.concatenate([far, prep.field.values[:-k]]),
+        origin=prep.field.origin.at[0].add(-k * VOXEL),
+    )
+    drive = run(stretch, prep.static, jax.random.key(0), fld, p, jnp.asarray(goal))
+    xy = np.asarray(stretch.check_points(np.asarray(drive.waypoints)))[..., :2]
+    low = np.asarray(fld.origin[:2])
+    high = low + float(fld.voxel_size) * (np.asarray(fld.values.shape[:2]) - 1)
+    want = np.all((xy >= low) & (xy <= high), axis=(-2, -1))
+    np.testing.assert_array_equal(np.asarray(drive.inside), want)
+    assert want.any() and not want.all()

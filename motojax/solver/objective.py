@@ -72,8 +72,14 @@ def clearances(robot: Robot, fld, p: Inputs, q) -> jax.Array:
     """(..., N_check) scene distance of the robot's dense check points at ``q`` (..., dof), the
     repair's and the waypoints' stand-in for the verdict; points in the contact region around
     the target read as far."""
+    return check_distances(robot, fld, p, q)[1]
+
+
+def check_distances(robot: Robot, fld, p: Inputs, q) -> tuple[jax.Array, jax.Array]:
+    """``clearances`` and the check points they were read at: (..., N_check, 3) points and
+    (..., N_check) distances."""
     pts = robot.check_points(q)
-    return _outside_contact(fld, p, pts, field_lib.sample(fld, pts))
+    return pts, _outside_contact(fld, p, pts, field_lib.sample(fld, pts))
 
 
 def _outside_contact(fld, p: Inputs, pts, d):

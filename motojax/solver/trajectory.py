@@ -10,9 +10,9 @@ For t = 1..T a waypoint is searched in the box of ``p.step`` around the previous
 rounds of proposals around a centre that moves by annealing acceptance (a worse round best is
 taken with probability exp(-worse / temperature), the temperature falling each round), the
 proposals narrowing each round (the last is the local refinement). The pick is the best by
-score that the dense check points find clear at it and half way there (the best checked first,
-the next few only when it is not), judged at it and at ``BETWEEN`` of the move; when no move
-is clear the robot stays, and the next search spreads wider and weighs collisions more. With
+score that the dense check points find clear at it and half way there (the best few, each
+along its whole move, checked in one call), judged at it and at ``BETWEEN`` of the move; when no
+move is clear the robot stays, and the next search spreads wider and weighs collisions more. With
 the base within one step of the stand-off, and on the way in, the pick is the straight step on
 (there the arm finishes unfolding), and after a refusal one joint alone moves on.
 Progress is measured along the navigation function, so the base follows the cheapest way around
@@ -37,7 +37,7 @@ from motojax.robot import Robot
 from motojax.solver import path
 from motojax.solver.inputs import Inputs, Static, branch
 from motojax.solver.objective import (
-    clearances,
+    check_distances,
     coarse,
     context,
     judged_clearances,
@@ -47,7 +47,6 @@ from motojax.solver.objective import (
 # Waypoint proposals per step that get the dense check points' clearance (the rest are ranked
 # by the objective only; the verdict judges the one picked).
 DENSE_WAYPOINTS = 8
-FIRST_CHECKED = 1  # of them (the best by score) checked first; the rest only when none is clear
 # Proposal spread per round, in step boxes: wide, then the local refinement (each round is a
 # sequential step of every explored waypoint; its time: benchmarks/results/stages-cpu.json).
 ROUNDS = (0.5, 0.1)
@@ -56,7 +55,7 @@ HEADINGS = 16
 CHECK_MARGIN = 0.005  # m over min_clearance the check points must show (they lie apart)
 STALL_WEIGHT = 10.0  # extra collision weight per waypoint that stayed put (no clear move)
 STAY = 1e8  # rank of staying put among the checked proposals: after every clear move
-BETWEEN = (1.0, 0.25, 0.5, 0.75)  # of the step: where a move is judged (1 and 0.5 first)
+BETWEEN = (1.0, 0.25, 0.5, 0.75)  # of the step: where a move is judged (1 and 0.5 pick it)
 # Stand-offs (m back from the docking base, away from the target) where the arm may finish
 # unfolding before the straight way in, and the check configurations along the longest way in.
 BACK_OFF = (0.1, 0.2, 0.3, 0.45)
@@ -72,7 +71,7 @@ class Drive(NamedTuple):
     # (T+1,) at each and along the move to it: of each geom the verdict's, or where its check
     # points clear by more than their spacing, the lower bound that gives (``judged_clearances``)
     clearance: jax.Array
-    inside: jax.Array  # (T+1,) whether the robot lies inside the field window (checked)
+    inside: jax.Array  # (T+1,) whether the robot's check points lie inside the field window
     reached: jax.Array  # () the last waypoint is the goal
     evaluations: jax.Array  # () objective evaluations spent
     floor: path.Floor  # the navigation function: whether a way exists, where it ends
@@ -91,7 +90,7 @@ def driving_radius(robot: Robot, arm) -> jax.Array:
     return jnp.max(jnp.linalg.norm(robot.check_points(q)[:, :2], axis=-1))
 
 
-def stand_off(robot: Robot, static: Static, fld, p: Inputs, goal) -> tuple[jax.Array, jax.Array]:
+def stand_off(robot: Robot, static: Static, fld, p: Inputs, goal):
     """(dof,) where the way in to the docking pose ``goal`` starts: the goal backed away from the
     target along the floor by the most of ``BACK_OFF`` over which the straight line in, arm at
     its docking pose, is clear by ``CHECK_MARGIN`` (the line's samples lie apart): by the check
@@ -99,8 +98,9 @@ def stand_off(robot: Robot, static: Static, fld, p: Inputs, goal) -> tuple[jax.A
     samples closest among those the check points find clear (``goal`` itself when none is).
     There the arm has unfolded in the open, and the last stretch is a straight line in.
 
-    Also returns () the clearance of ``p.start``, judged as a waypoint's is: in the same call of
-    ``judged_clearances`` as the line's samples (each call site compiles its own copy)."""
+    Also returns () the clearance of ``p.start``, judged as a waypoint's is, and () whether it
+    lies inside the field window (``within``): in the same calls as the line's samples (each
+    call site compiles its own copy)."""
     away = goal[:2] - p.target[:2]
     heading = jnp.stack([jnp.cos(goal[2]), jnp.sin(goal[2])])
     norm = jnp.linalg.norm(away)
@@ -110,7 +110,7 @@ def stand_off(robot: Robot, static: Static, fld, p: Inputs, goal) -> tuple[jax.A
     line = jnp.tile(goal, (APPROACH_CHECKS, 1)).at[:, :2].add(s[:, None] * u)
     need = p.min_clearance + CHECK_MARGIN
     qs = jnp.concatenate([line, p.start[None]])
-    points = clearances(robot, fld, p, qs)
+    pts, points = check_distances(robot, fld, p, qs)
     dense = jnp.min(points[:-1], -1)
     _, idx = jax.lax.top_k(-jnp.where(dense >= need, dense, jnp.inf), LINE_VERDICTS)
     rows = jnp.append(idx, APPROACH_CHECKS)  # and the start's
@@ -119,7 +119,14 @@ def stand_off(robot: Robot, static: Static, fld, p: Inputs, goal) -> tuple[jax.A
     clear = jnp.cumprod(clear.astype(jnp.int32)) > 0  # the line from the goal out, unbroken
     ok = jnp.all((s[None] > back[:, None] + 1e-6) | clear[None], axis=-1)
     d = jnp.max(jnp.where(ok, back, 0.0))
-    return goal.at[:2].add(d * u), exact[-1]
+    return goal.at[:2].add(d * u), exact[-1], within(fld, pts[-1])
+
+
+def within(fld, pts) -> jax.Array:
+    """(...) whether the points ``pts`` (..., N, 3) lie inside the field window, in x and y."""
+    low = fld.origin[:2]
+    high = low + fld.voxel_size * (jnp.asarray(fld.values.shape[:2]) - 1)
+    return jnp.all((pts[..., :2] >= low) & (pts[..., :2] <= high), axis=(-2, -1))
 
 
 @jax.named_scope("trajectory")
@@ -130,7 +137,7 @@ def trajectory(robot: Robot, static: Static, key, fld, p: Inputs, goal):
     Returns a ``Drive``."""
     w = p.params.weights
     score_fn = objective(static, p.params)
-    pre, start_clear = stand_off(robot, static, fld, p, goal)
+    pre, start_clear, start_in = stand_off(robot, static, fld, p, goal)
     r_in = path.inscribed_radius(np.asarray(static.footprint))
     factor = path.floor_factor(static.voxel)
     floor = path.plan(  # the way to the stand-off: the last stretch in is a straight line
@@ -157,8 +164,9 @@ def trajectory(robot: Robot, static: Static, key, fld, p: Inputs, goal):
         unfold = jnp.clip(1.0 - (left - 1.0) / jnp.maximum(arm_span, 1.0), 0.0, 1.0)
         return p.tuck + unfold * (goal[3:] - p.tuck), unfold
 
-    def search(prev, prev_clear, stalled, phase, k):
-        """The next waypoint after ``prev`` and its verdict clearance, towards the stand-off
+    def search(prev, prev_clear, prev_in, stalled, phase, k):
+        """The next waypoint after ``prev``, its verdict clearance and whether it lies inside the
+        field window (``prev_clear``, ``prev_in``: the previous waypoint's), towards the stand-off
         (``phase`` 0) or, from there, straight in to the goal (1); after ``stalled`` waypoints
         that stayed put, the proposals spread wider (up to the whole step box)."""
         sub = jnp.where(phase, goal, pre)
@@ -224,36 +232,8 @@ def trajectory(robot: Robot, static: Static, key, fld, p: Inputs, goal):
             )
             xs = (jnp.asarray(ROUNDS, prev.dtype), temps, unif, jnp.arange(len(ROUNDS)) == 0)
             (_, _, elite, elite_f), _ = jax.lax.scan(round_, init, xs)
-            # The best few get the check points' clearance at them and half way there (with a
-            # margin for the points' spacing); staying put ranks last among the clear ones. The
-            # pick is the first clear one by score, so the rest are checked only when none of
-            # the first FIRST_CHECKED is (``branch``).
-            elite = elite.at[-1].set(prev)
-            elite_f = elite_f.at[-1].set(STAY)
-
-            def short(e):
-                """How far the check points at each of ``e`` (k, dof) and half way there miss
-                the margin, and their distances (2, k, N_check): the move's own check reuses
-                those of the pick."""
-                ends = jnp.stack([e, prev + 0.5 * delta(prev, e)])
-                dense = clearances(robot, fld, p, ends)
-                return p.min_clearance + CHECK_MARGIN - jnp.min(dense, (0, 2)), dense
-
-            head = short(elite[:FIRST_CHECKED])
-            unchecked = DENSE_WAYPOINTS - FIRST_CHECKED
-            rest = branch(
-                static,
-                jnp.any(head[0] <= 0),
-                lambda: (
-                    jnp.full(unchecked, jnp.inf, prev.dtype),
-                    jnp.full((2, unchecked, head[1].shape[-1]), fld.far, prev.dtype),
-                ),
-                lambda: short(elite[FIRST_CHECKED:]),
-            )
-            gap = jnp.concatenate([head[0], rest[0]])
-            dense = jnp.concatenate([head[1], rest[1]], axis=1)
-            i = jnp.argmin(jnp.where(gap <= 0, elite_f, 2 * STAY + gap))
-            return elite[i], dense[:, i]
+            elite = elite.at[-1].set(prev)  # staying put ranks last among the clear moves
+            return elite, elite_f.at[-1].set(STAY)
 
         # With the base within one step of the stand-off, and on the way in, the pick is the
         # straight step on, so the arm finishes unfolding there by straight steps (proposals
@@ -270,21 +250,66 @@ def trajectory(robot: Robot, static: Static, key, fld, p: Inputs, goal):
         one = order[jnp.clip(stalled.astype(jnp.int32) - 1, 0, prev.shape[0] - 1)]
         alone = prev.at[one].add(jnp.clip(to_sub[one], -p.step[one], p.step[one]))
         forced = jnp.where(stalled == 0, prev + scale * to_sub, alone)
-        # with the check points' distances at the pick and half way there (the proposals' own
-        # where they were searched)
-        half = prev + 0.5 * delta(prev, forced)
-        pick, ends = branch(
+        dtype = prev.dtype
+        cands, ranks = branch(
             static,
             near,
-            lambda: (forced, clearances(robot, fld, p, jnp.stack([forced, half]))),
+            lambda: (jnp.tile(forced, (DENSE_WAYPOINTS, 1)), jnp.zeros(DENSE_WAYPOINTS, dtype)),
             explore,
         )
-        way = prev + jnp.asarray(BETWEEN, prev.dtype)[:, None] * delta(prev, pick)
-        between = clearances(robot, fld, p, way[1::2])
-        pick_clear = clearance(way, jnp.stack([ends[0], between[0], ends[1], between[1]]))
+        pick, ends, pts = pick_clear_move(prev, cands, ranks, jnp.where(near, 1, len(cands)))
+        way = prev + jnp.asarray(BETWEEN, dtype)[:, None] * delta(prev, pick)
+        pick_clear = clearance(way, ends)
         stay = (pick_clear < p.min_clearance) & (prev_clear >= p.min_clearance)
         spent = jnp.where(near, 0, len(ROUNDS) * n)  # objective evaluations
-        return jnp.where(stay, prev, pick), jnp.where(stay, prev_clear, pick_clear), spent
+        pick_in = within(fld, pts)
+        return (
+            jnp.where(stay, prev, pick),
+            jnp.where(stay, prev_clear, pick_clear),
+            jnp.where(stay, prev_in, pick_in),
+            spent,
+        )
+
+    def pick_clear_move(prev, cands, ranks, tries):
+        """The first of the first ``tries`` of ``cands`` (k, dof) by ``ranks`` that the check
+        points find clear by ``CHECK_MARGIN`` at it and half way there, else the first by rank
+        (the verdict's geometry may still find its move clear); the check points' distances at
+        ``BETWEEN`` of the move to it (len(BETWEEN), N_check), and the points at it. One loop
+        and one call site of the check points (each site compiles its own copy of the
+        kinematics: compile-cpu.json), two configurations a turn: the candidates in turn until
+        one is clear, then the pick's move between."""
+        need = p.min_clearance + CHECK_MARGIN
+        order = jnp.argsort(ranks)
+        end = np.flatnonzero(np.isin(BETWEEN, (1.0, 0.5)))  # where the candidates are checked
+        mid = np.flatnonzero(~np.isin(BETWEEN, (1.0, 0.5)))
+        fracs = jnp.asarray(BETWEEN, prev.dtype)
+
+        def turn(c):
+            j, best, dense, pts, _ = c
+            between = j >= tries  # every try is made, or one was clear: the pick's move
+            k = order[jnp.minimum(j, len(cands) - 1)]
+            q = jnp.where(between, cands[best], cands[k])
+            frac = jnp.where(between, fracs[mid], fracs[end])
+            at, d = check_distances(robot, fld, p, prev + frac[:, None] * delta(prev, q)[None])
+            clear = jnp.min(d) >= need
+            take = ~between & ((j == 0) | clear)
+            best = jnp.where(take, k, best)
+            dense = jnp.where(take, dense.at[end].set(d), dense)
+            dense = jnp.where(between, dense.at[mid].set(d), dense)
+            pts = jnp.where(take, at[0], pts)
+            j = jnp.where(~between & clear, tries, j + 1)
+            return j, best, dense, pts, between
+
+        n_check = robot.check_local.shape[0]
+        init = (
+            jnp.int32(0),
+            order[0],
+            jnp.full((len(BETWEEN), n_check), fld.far, prev.dtype),
+            jnp.zeros((n_check, 3), prev.dtype),
+            jnp.bool_(False),
+        )
+        _, best, dense, pts, _ = jax.lax.while_loop(lambda c: ~c[-1], turn, init)
+        return cands[best], dense, pts
 
     def clearance(qs, dense):
         """() the clearance of configurations ``qs`` (k, dof): of each geom whose check points
@@ -297,12 +322,13 @@ def trajectory(robot: Robot, static: Static, key, fld, p: Inputs, goal):
         return jnp.all(jnp.abs(delta(q, goal)) <= 1e-5)
 
     def advance(carry):
-        t, prev, prev_clear, stalled, phase, way, clear, evals = carry
-        nxt, nxt_clear, spent = search(prev, prev_clear, stalled, phase, keys[t])
+        t, prev, prev_clear, prev_in, stalled, phase, way, clear, inside, evals = carry
+        nxt, nxt_clear, nxt_in, spent = search(prev, prev_clear, prev_in, stalled, phase, keys[t])
         stalled = jnp.where(jnp.all(nxt == prev), stalled + 1.0, 0.0)
         phase = phase | jnp.all(jnp.abs(delta(nxt, pre)) <= 1e-5)
         way, clear = way.at[t + 1].set(nxt), clear.at[t + 1].set(nxt_clear)
-        return t + 1, nxt, nxt_clear, stalled, phase, way, clear, evals + spent
+        inside = inside.at[t + 1].set(nxt_in)
+        return t + 1, nxt, nxt_clear, nxt_in, stalled, phase, way, clear, inside, evals + spent
 
     # a loop that ends once the goal is reached (in a batch, once every problem's is: those
     # already there keep their state)
@@ -312,26 +338,25 @@ def trajectory(robot: Robot, static: Static, key, fld, p: Inputs, goal):
         jnp.int32(0),
         p.start,
         start_clear,
+        start_in,
         jnp.zeros((), p.start.dtype),
         jnp.bool_(False),
         jnp.tile(p.start, (steps + 1, 1)),
         jnp.full(steps + 1, start_clear),
+        jnp.full(steps + 1, start_in),
         jnp.int32(0),
     )
-    taken, last, last_clear, _, _, traj, clear, evals = jax.lax.while_loop(
+    taken, last, last_clear, last_in, _, _, traj, clear, inside, evals = jax.lax.while_loop(
         lambda c: (c[0] < steps) & ~arrived(c[1]), advance, init
     )
     after = jnp.arange(steps + 1) > taken  # the robot stays where the loop ended
     traj = jnp.where(after[:, None], last, traj)
     clear = jnp.where(after, last_clear, clear)
     traj = traj.at[:, 2].set(costs.wrap_angle(traj[:, 2]))
-    xy = robot.check_points(traj)[..., :2]
-    low = fld.origin[:2]
-    high = low + fld.voxel_size * (jnp.asarray(fld.values.shape[:2]) - 1)
     return Drive(
         waypoints=traj,
         clearance=clear,
-        inside=jnp.all((xy >= low) & (xy <= high), axis=(-2, -1)),
+        inside=jnp.where(after, last_in, inside),
         reached=arrived(last),
         evaluations=evals,
         floor=floor,
