@@ -12,6 +12,7 @@ from typing import Any, NamedTuple
 
 import jax
 import jax.numpy as jnp
+import numpy as np
 
 from motojax.kernels import field as field_lib
 
@@ -122,8 +123,8 @@ def smoothness(weight: float | jax.Array = 1.0, reference: jax.Array | None = No
         dq = q - ref
         d_base = jnp.concatenate([dq[..., :2], wrap_angle(dq[..., 2:3])], axis=-1)
         cost = safe_norm(d_base)
-        for group in ctx.arm_groups:
-            cost = cost + safe_norm(dq[..., jnp.array(group)])
+        for group in ctx.arm_groups:  # a mask, where indexing scatters in the gradient
+            cost = cost + safe_norm(jnp.where(np.isin(np.arange(dq.shape[-1]), group), dq, 0.0))
         return weight * cost
 
     return term

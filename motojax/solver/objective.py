@@ -106,15 +106,14 @@ def judged_clearances(robot: Robot, static: Static, fld, p: Inputs, q, at, dense
     every = bool(np.all(has))
 
     def judged():
-        # (k, G) per verdict geom, its check points' lower bound (one segment reduction; a geom
-        # without check points is always judged)
-        seg = np.searchsorted(chunks.geoms, robot.check_geom)
-        seg = np.where(np.isin(robot.check_geom, chunks.geoms), seg, len(chunks.geoms))
-        low = jax.ops.segment_min(dense.T, seg, num_segments=len(chunks.geoms) + 1)[:-1].T
+        # (k, G) per verdict geom, its check points' lower bound (a masked reduction, where a
+        # segment reduction is a scatter; a geom without check points is always judged)
+        mine = np.asarray(chunks.geoms)[:, None] == robot.check_geom[None]  # (G, N_check)
+        low = jnp.min(jnp.where(mine, dense[:, None, :], jnp.inf), axis=-1)
         bound = jnp.where(has, low - robot.check_cover, -jnp.inf)
         judge = bound < at  # (k, G)
         need = jnp.any(judge[:, chunks.geom_index], axis=0)  # (runs,)
-        order = jnp.nonzero(need, size=len(need), fill_value=0)[0]
+        order = jnp.argsort(~need, stable=True)  # the runs needed first, in order (no scatter)
         table = jax.tree.map(jnp.asarray, chunks._replace(geoms=()))
 
         def run(carry):

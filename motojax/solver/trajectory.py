@@ -55,7 +55,8 @@ HEADINGS = 16
 CHECK_MARGIN = 0.005  # m over min_clearance the check points must show (they lie apart)
 STALL_WEIGHT = 10.0  # extra collision weight per waypoint that stayed put (no clear move)
 STAY = 1e8  # rank of staying put among the checked proposals: after every clear move
-BETWEEN = (1.0, 0.25, 0.5, 0.75)  # of the step: where a move is judged (1 and 0.5 pick it)
+BETWEEN = (1.0, 0.5, 0.25, 0.75)  # of the step: where a move is judged (the first two pick it)
+PICKED_AT = 2
 # Stand-offs (m back from the docking base, away from the target) where the arm may finish
 # unfolding before the straight way in, and the check configurations along the longest way in.
 BACK_OFF = (0.1, 0.2, 0.3, 0.45)
@@ -115,7 +116,8 @@ def stand_off(robot: Robot, static: Static, fld, p: Inputs, goal):
     _, idx = jax.lax.top_k(-jnp.where(dense >= need, dense, jnp.inf), LINE_VERDICTS)
     rows = jnp.append(idx, APPROACH_CHECKS)  # and the start's
     exact = judged_clearances(robot, static, fld, p, qs[rows], need, points[rows])
-    clear = dense.at[idx].min(exact[:-1]) >= need
+    verdict = jnp.arange(APPROACH_CHECKS)[:, None] == idx[None]  # a mask, where .at[] scatters
+    clear = jnp.minimum(dense, jnp.min(jnp.where(verdict, exact[None, :-1], jnp.inf), 1)) >= need
     clear = jnp.cumprod(clear.astype(jnp.int32)) > 0  # the line from the goal out, unbroken
     ok = jnp.all((s[None] > back[:, None] + 1e-6) | clear[None], axis=-1)
     d = jnp.max(jnp.where(ok, back, 0.0))
@@ -280,22 +282,21 @@ def trajectory(robot: Robot, static: Static, key, fld, p: Inputs, goal):
         one is clear, then the pick's move between."""
         need = p.min_clearance + CHECK_MARGIN
         order = jnp.argsort(ranks)
-        end = np.flatnonzero(np.isin(BETWEEN, (1.0, 0.5)))  # where the candidates are checked
-        mid = np.flatnonzero(~np.isin(BETWEEN, (1.0, 0.5)))
         fracs = jnp.asarray(BETWEEN, prev.dtype)
+        end, mid = fracs[:PICKED_AT], fracs[PICKED_AT:]  # where the candidates are checked
 
         def turn(c):
             j, best, dense, pts, _ = c
             between = j >= tries  # every try is made, or one was clear: the pick's move
             k = order[jnp.minimum(j, len(cands) - 1)]
             q = jnp.where(between, cands[best], cands[k])
-            frac = jnp.where(between, fracs[mid], fracs[end])
+            frac = jnp.where(between, mid, end)
             at, d = check_distances(robot, fld, p, prev + frac[:, None] * delta(prev, q)[None])
             clear = jnp.min(d) >= need
             take = ~between & ((j == 0) | clear)
             best = jnp.where(take, k, best)
-            dense = jnp.where(take, dense.at[end].set(d), dense)
-            dense = jnp.where(between, dense.at[mid].set(d), dense)
+            dense = jnp.where(take, dense.at[:PICKED_AT].set(d), dense)  # slices: no scatter
+            dense = jnp.where(between, dense.at[PICKED_AT:].set(d), dense)
             pts = jnp.where(take, at[0], pts)
             j = jnp.where(~between & clear, tries, j + 1)
             return j, best, dense, pts, between
