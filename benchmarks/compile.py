@@ -8,7 +8,9 @@ other extents checks that a new scene does not compile again (``recompiled``).
     python -m benchmarks.compile [--quick] [--out DIR]
 
 Robots: the built-in Stretch and the test model ``tests/assets/holonomic_arm.xml`` (a 7-DoF arm
-on a holonomic base with a coupled gripper, hinges without ranges).
+on a holonomic base with a coupled gripper, hinges without ranges), each at the default settings
+and with ``SolverConfig(fast_compile=True)``; ``warm_solve_seconds``: the median of five warm
+solves in the second scene, what that trade costs each solve.
 """
 
 from __future__ import annotations
@@ -24,18 +26,19 @@ from benchmarks import common
 HOLONOMIC = common.ROOT / "tests" / "assets" / "holonomic_arm.xml"
 
 _CHILD = r"""
-import json, sys
+import json, sys, time
 import numpy as np
 import motojax as mj
 from motojax import solver
-name, quick = sys.argv[1], sys.argv[2] == "1"
+name, quick, fast = sys.argv[1], sys.argv[2] == "1", sys.argv[4] == "1"
 if name == "stretch":
     robot = mj.load_robot("stretch")
 else:
     arm = [f"arm_j{i}" for i in range(1, 8)]
     robot = mj.Robot.from_mjcf(sys.argv[3], base_joints=("joint_x", "joint_y", "joint_th"),
                                arm_joints=arm, keypoint_sites=["grasp"], name="holonomic_arm")
-config = mj.SolverConfig(num_chains=16, proposals_per_chain=32, max_steps=10) if quick else None
+budget = dict(num_chains=16, proposals_per_chain=32, max_steps=10) if quick else {}
+config = mj.SolverConfig(**budget, fast_compile=fast)
 rows = []
 for i, fam in enumerate(["kitchen", "table_room"]):
     ps = mj.scenes.generate(fam, seed=i)
@@ -44,14 +47,21 @@ for i, fam in enumerate(["kitchen", "table_room"]):
     rows.append({"scene": fam, "extent": np.ptp(ps.points, axis=0).round(2).tolist(),
                  "compile_seconds": res.stats["compile_seconds"], "program": res.stats["program"],
                  "compiles": solver.compile_count(robot)})
+warm = []
+for _ in range(5):
+    t = time.perf_counter()
+    mj.solve_batch(robot, [scene], [ps.targets[0]], config=config)
+    warm.append(time.perf_counter() - t)
+rows[-1]["warm_solve_seconds"] = float(np.median(warm))
 print(json.dumps(rows))
 """
 
 
-def measure(name: str, quick: bool) -> dict:
+def measure(name: str, quick: bool, fast: bool) -> dict:
     env = common.subprocess_env() | {"MOTOJAX_CACHE_DIR": "off"}
+    flags = ["1" if quick else "0", str(HOLONOMIC), "1" if fast else "0"]
     out = subprocess.run(
-        [sys.executable, "-c", _CHILD, name, "1" if quick else "0", str(HOLONOMIC)],
+        [sys.executable, "-c", _CHILD, name, *flags],
         env=env,
         capture_output=True,
         text=True,
@@ -60,7 +70,9 @@ def measure(name: str, quick: bool) -> dict:
     runs = json.loads(out.stdout.strip().splitlines()[-1])
     return {
         "robot": name,
+        "fast_compile": fast,
         "seconds": runs[0]["compile_seconds"],
+        "warm_solve_seconds": runs[1]["warm_solve_seconds"],
         "second_scene_compile_seconds": runs[1]["compile_seconds"],
         "recompiled": runs[1]["compiles"] > runs[0]["compiles"],
         "scenes": runs,
@@ -71,14 +83,17 @@ def measure(name: str, quick: bool) -> dict:
 
 def main(argv: Sequence[str] | None = None) -> dict:
     args = common.parse_args(__doc__, argv)
-    rows = [
-        measure(name, args.quick)
-        for name in common.progress(("stretch", "holonomic_arm"), "compile")
-    ]
-    summary = {f"{r['robot']}_seconds": r["seconds"] for r in rows}
+    runs = [(name, fast) for name in ("stretch", "holonomic_arm") for fast in (False, True)]
+    rows = [measure(name, args.quick, fast) for name, fast in common.progress(runs, "compile")]
+    summary = {}
+    for r in rows:
+        tag = r["robot"] + ("_fast_compile" if r["fast_compile"] else "")
+        summary[f"{tag}_seconds"] = r["seconds"]
+        summary[f"{tag}_warm_solve_seconds"] = r["warm_solve_seconds"]
     summary["any_recompile_on_new_scene"] = any(r["recompiled"] for r in rows)
     config = {"solver": "defaults" if not args.quick else "quick (16 x 32, 10 steps)"}
-    columns = ["robot", "seconds", "second_scene_compile_seconds", "recompiled", "load_average"]
+    columns = ["robot", "fast_compile", "seconds", "warm_solve_seconds"]
+    columns += ["second_scene_compile_seconds", "recompiled", "load_average"]
     return common.write_results("compile", args, config, rows, summary, columns=columns)
 
 

@@ -329,27 +329,40 @@ def forget_programs() -> None:
 SAVE_PROGRAMS = True
 
 
-def compile_program(name: str, jitted, robot, static, args):
-    """``jitted.lower(robot, static, *args).compile()``, stored in the program cache.
+def compile_program(name: str, jitted, robot, static, args, options=None):
+    """``jitted.lower(robot, static, *args).compile(options)``, stored in the program cache.
 
     The compile goes past JAX's persistent cache: an executable JAX read from there serialises
     without parts of its code (XLA:CPU, jax 0.10: "Function ... not found" when the copy runs),
     so the program cache must hold a fresh compile, and JAX's cache gets no copy of it. Should
     JAX still read an old entry of this program, nothing is stored and its old entries are
-    removed, so that the next process compiles it afresh.
+    removed, so that the next process compiles it afresh. ``options``: XLA compiler options;
+    where this XLA has none of that name, the program compiles with its defaults (logged).
     """
     if not SAVE_PROGRAMS or program_key(name, robot, static, args) is None:
-        return jitted.lower(robot, static, *args).compile()
+        return _compile(jitted.lower(robot, static, *args), options)
     if _folder("programs") is None:
-        return jitted.lower(robot, static, *args).compile()
+        return _compile(jitted.lower(robot, static, *args), options)
     hits = _XLA_HITS[0]
     with _no_xla_cache_writes():
-        compiled = jitted.lower(robot, static, *args).compile()
+        compiled = _compile(jitted.lower(robot, static, *args), options)
     if _XLA_HITS[0] != hits:
         _drop_xla_entries(f"jit_{jitted.__name__}")
     else:
         save_program(name, robot, static, args, compiled)
     return compiled
+
+
+def _compile(lowered, options):
+    if not options:
+        return lowered.compile()
+    try:
+        return lowered.compile(compiler_options=options)
+    except jax.errors.JaxRuntimeError as err:
+        if "No such compile option" not in str(err):
+            raise
+        log.warning("compiling with XLA's defaults: this XLA has no option of %s", sorted(options))
+        return lowered.compile()
 
 
 _XLA_HITS = [0]  # reads from JAX's persistent cache in this process

@@ -165,6 +165,10 @@ class SolverConfig:
         else 2**20 proposals per annealing step and at most 1,024 problems a pass, fewer where
         the device's memory holds fewer (one more compile). Pass sizes of
         two or more give the answers of one pass; a pass of one runs its problem unbatched.
+    fast_compile: on a CPU, compile the docking program with XLA's older loop emitter: about a
+        third less compile time and solves about 1.7x slower (benchmarks/results/
+        compile-cpu.json): for one-off solves and prototyping cost terms, where each new term
+        compiles a new program. No effect on an accelerator.
     """
 
     eps0: float = 0.05
@@ -197,6 +201,7 @@ class SolverConfig:
     max_base_accel: float = 0.5
     max_yaw_rate: float = 1.0
     max_joint_speed: float = 1.0
+    fast_compile: bool = False
 
     def __post_init__(self):
         def put(name, value):
@@ -216,6 +221,9 @@ class SolverConfig:
             raise ValueError(f"r_min must be <= r_max, got r_min={self.r_min}, r_max={self.r_max}")
         put("weights", _weights(self.weights))
         V.choice("search", self.search, ("touch", "box"))
+        if not isinstance(self.fast_compile, bool | np.bool_):
+            raise ValueError(f"fast_compile must be True or False, got {self.fast_compile!r}")
+        put("fast_compile", bool(self.fast_compile))
         if not isinstance(self.anneal, AnnealConfig):
             raise ValueError(f"anneal must be an AnnealConfig, got {type(self.anneal).__name__}")
         given = {k: getattr(self, k) for k in _BUDGET if getattr(self, k) is not None}

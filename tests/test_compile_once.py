@@ -206,6 +206,44 @@ print(before, held, maps())
 """
 
 
+def test_fast_compile_passes_its_options_to_xla_and_still_docks(stretch, monkeypatch, caplog):
+    """SolverConfig(fast_compile=True) compiles with build.FAST_COMPILE, which this XLA accepts
+    (no fallback to its defaults is logged), and its answer passes the reference verdict
+    (MuJoCo C kinematics, exact distances to the cloud) within the verdict's stated accuracy.
+    The default program compiles with XLA's defaults."""
+    from benchmarks import reference
+    from motojax.solver import build
+
+    seen = []
+    compile_ = _cache._compile
+
+    def spy(lowered, options):
+        seen.append(options)
+        return compile_(lowered, options)
+
+    monkeypatch.setattr(_cache, "_compile", spy)
+    voxel = 0.02
+    ps = scenes.generate("fridge", 1)
+    scene = mj.Scene.from_points(ps.points, voxel_size=voxel)
+    config = mj.SolverConfig(**SMALL, fast_compile=True)
+    with caplog.at_level("WARNING", logger="motojax"):
+        res = mj.solve(stretch, scene, mj.DockingProblem(ps.targets[0]), config, seed=0)
+    assert seen == [build.FAST_COMPILE]
+    assert not [r for r in caplog.records if "XLA's defaults" in r.getMessage()]
+    assert res.stats["program"] == "compiled"
+    judge = reference.Judge(
+        stretch,
+        ps.points,
+        ps.targets[0],
+        min_clearance=config.min_clearance - voxel / 2 - 0.002,
+        contact_radius=config.contact_radius,
+    )
+    assert res.feasible, res.reason
+    assert judge(res.q)["feasible"], judge(res.q)["reason"]
+    default = build.static_settings(stretch, mj.SolverConfig(**SMALL), None)
+    assert build.compiler_options(default) is None
+
+
 @pytest.mark.skipif(not os.path.exists("/proc/self/maps"), reason="Linux /proc only")
 def test_programs_are_let_go_near_the_memory_map_limit(tmp_path):
     """XLA:CPU programs hold memory maps; near vm.max_map_count they are released (a long

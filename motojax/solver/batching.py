@@ -18,7 +18,7 @@ from motojax import _cache
 from motojax._progress import progress
 from motojax.problem import SolverConfig
 from motojax.robot import Robot
-from motojax.solver.build import stack, static_settings
+from motojax.solver.build import compiler_options, stack, static_settings
 from motojax.solver.inputs import Answer, Inputs, Static
 from motojax.solver.objective import coarsen_factor
 from motojax.solver.stages import dock_one
@@ -95,7 +95,10 @@ def compiled(robot: Robot, static: Static, *args, verbose: bool = True):
     per_robot = _COMPILED.setdefault(robot, {})
     what = f"compiling the docking program for {robot.name} (once per shape; tens of seconds)"
     with progress(what, verbose):
-        per_robot[key] = _cache.compile_program("dock_many", dock_many, robot, static, args)
+        options = compiler_options(static)
+        per_robot[key] = _cache.compile_program(
+            "dock_many", dock_many, robot, static, args, options
+        )
     _COUNTS[robot] = _COUNTS.get(robot, 0) + 1
     return per_robot[key], time.perf_counter() - t0, "compiled"
 

@@ -41,7 +41,21 @@ def static_settings(robot: Robot, config: SolverConfig, extra_terms) -> Static:
         extra_terms=tuple(sorted((extra_terms or {}).items())),
         search=config.search,
         lifts=touch.lifts(robot) if config.search == "touch" else (),
+        fast_compile=config.fast_compile,
     )
+
+
+# XLA:CPU options of ``SolverConfig(fast_compile=True)``: the older loop emitter, where the MLIR
+# fusion emitter spends ~8 ms on each of the program's ~700 kernels (compile-cpu.json).
+FAST_COMPILE = {"xla_cpu_use_fusion_emitters": False}
+
+
+def compiler_options(static: Static) -> dict[str, Any] | None:
+    """The XLA options the docking program compiles with: ``FAST_COMPILE`` where the static
+    settings ask for it and the default backend is a CPU, else None (XLA's defaults)."""
+    if static.fast_compile and jax.default_backend() == "cpu":
+        return dict(FAST_COMPILE)
+    return None
 
 
 def params(robot: Robot, config: SolverConfig) -> costs.Params:
