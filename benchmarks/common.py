@@ -173,6 +173,7 @@ def machine() -> dict[str, Any]:
         "jax": jax.__version__,
         "numpy": np.__version__,
         "jax_cpu_async_dispatch": bool(jax.config.values["jax_cpu_enable_async_dispatch"]),
+        "xla_flags": os.environ.get("XLA_FLAGS", ""),  # e.g. the emitter fast_compile picks
     }
 
 

@@ -165,10 +165,10 @@ class SolverConfig:
         else 2**20 proposals per annealing step and at most 1,024 problems a pass, fewer where
         the device's memory holds fewer (one more compile). Pass sizes of
         two or more give the answers of one pass; a pass of one runs its problem unbatched.
-    fast_compile: on a CPU, compile the docking program with XLA's older loop emitter: about a
-        third less compile time and solves about 1.7x slower (benchmarks/results/
-        compile-cpu.json): for one-off solves and prototyping cost terms, where each new term
-        compiles a new program. No effect on an accelerator.
+    fast_compile: on a CPU, compile the docking program with XLA's older loop emitter: a
+        quarter to a third less compile time, solves up to 1.7x slower (benchmarks/results/
+        compile-cpu.json, stages-cpu-fast_compile.json): for one-off solves and prototyping
+        cost terms, where each new term compiles a new program. No effect on an accelerator.
     """
 
     eps0: float = 0.05
