@@ -244,6 +244,16 @@ def test_fast_compile_passes_its_options_to_xla_and_still_docks(stretch, monkeyp
     assert build.compiler_options(default) is None
 
 
+def test_an_option_this_xla_lacks_compiles_with_its_defaults(caplog):
+    """An XLA without one of the options asked for compiles the program with its defaults and
+    says so, instead of failing the solve."""
+    lowered = jax.jit(lambda x: 2.0 * x).lower(np.float32(1.5))
+    with caplog.at_level("WARNING", logger="motojax"):
+        compiled = _cache._compile(lowered, {"xla_motojax_no_such_option": True})
+    assert float(compiled(np.float32(1.5))) == 3.0
+    assert any("xla_motojax_no_such_option" in r.getMessage() for r in caplog.records)
+
+
 @pytest.mark.skipif(not os.path.exists("/proc/self/maps"), reason="Linux /proc only")
 def test_programs_are_let_go_near_the_memory_map_limit(tmp_path):
     """XLA:CPU programs hold memory maps; near vm.max_map_count they are released (a long

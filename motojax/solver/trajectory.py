@@ -56,7 +56,7 @@ CHECK_MARGIN = 0.005  # m over min_clearance the check points must show (they li
 STALL_WEIGHT = 10.0  # extra collision weight per waypoint that stayed put (no clear move)
 STAY = 1e8  # rank of staying put among the checked proposals: after every clear move
 BETWEEN = (1.0, 0.5, 0.25, 0.75)  # of the step: where a move is judged (the first two pick it)
-PICKED_AT = 2
+PICKED_AT = 2  # BETWEEN's first two: where each candidate is checked, the rest after the pick
 # Stand-offs (m back from the docking base, away from the target) where the arm may finish
 # unfolding before the straight way in, and the check configurations along the longest way in.
 BACK_OFF = (0.1, 0.2, 0.3, 0.45)
