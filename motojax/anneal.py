@@ -389,6 +389,15 @@ def step(
     )
 
 
+def _cost_dtype(objective, x: jax.Array):
+    """The dtype the costs are kept in: that of ``x`` and the objective's, promoted. Without
+    x64, float32 is the widest float, so float32 points need no trace of the objective (a whole
+    copy of it: 0.4 s of the docking program's ~3 s trace)."""
+    if x.dtype == jnp.float32 and not jax.config.jax_enable_x64:
+        return x.dtype
+    return jnp.result_type(x.dtype, jax.eval_shape(objective, x).dtype)
+
+
 def _done(state: State, config: AnnealConfig, ok=None) -> jax.Array:
     """Whether the run stops: ``max_steps`` spent, or no improvement for ``patience`` steps
     (``hard_patience`` while ``ok``, whether the best point is satisfactory, is False, when
@@ -433,9 +442,7 @@ def run_fn(
     keys = jax.random.split(key, config.max_steps + 1)
     # the starts are scored by the first step (``_anneal``), at no cost of their own
     x = _start_points(keys[0], lower, upper, config, x0)
-    inf = jnp.full(
-        x.shape[:1], jnp.inf, jnp.result_type(x.dtype, jax.eval_shape(objective, x).dtype)
-    )
+    inf = jnp.full(x.shape[:1], jnp.inf, _cost_dtype(objective, x))
     state = _state(x, inf, x[0], inf[0], jnp.zeros((), jnp.int32))
     # Whether the best point is satisfactory is computed once per annealing step, in one place
     # of the program (each call site of ``satisfied`` compiles its own copy of the kinematics).

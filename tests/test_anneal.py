@@ -399,3 +399,18 @@ def test_verdicts_that_come_with_the_costs_stop_the_run_as_a_predicate_does():
     never = _stop_run(config, satisfied=lambda x: jnp.bool_(False))
     always = _stop_run(config, satisfied=lambda x: jnp.bool_(True))
     assert int(always.steps) < int(with_aux.steps) < int(never.steps)
+
+
+def test_cost_dtype_traces_the_objective_only_where_it_can_widen_the_costs():
+    """float32 points without x64: float32 costs, the objective not traced (it would raise);
+    bfloat16 points: the objective's float32 costs win."""
+
+    def untraceable(x):
+        raise AssertionError("traced")
+
+    x32 = jnp.zeros((4, 2), jnp.float32)
+    assert anneal._cost_dtype(untraceable, x32) == jnp.float32
+    x16 = jnp.zeros((4, 2), jnp.bfloat16)
+    wide = anneal._cost_dtype(lambda x: jnp.sum(x.astype(jnp.float32) ** 2, -1), x16)
+    assert wide == jnp.float32
+    assert anneal._cost_dtype(lambda x: jnp.sum(x**2, -1), x16) == jnp.bfloat16
