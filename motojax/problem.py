@@ -166,7 +166,7 @@ class SolverConfig:
         the device's memory holds fewer (one more compile). Pass sizes of
         two or more give the answers of one pass; a pass of one runs its problem unbatched.
     fast_compile: on a CPU, compile the docking program with XLA's older loop emitter: a
-        quarter less compile time, solves 1.0-1.3x slower (benchmarks/results/compile-cpu.json,
+        quarter less compile time, solves 1.0-1.4x slower (benchmarks/results/compile-cpu*.json,
         stages-cpu-fast_compile.json): for one-off solves and prototyping cost terms, where
         each new term compiles a new program. No effect on an accelerator.
     """
