@@ -391,8 +391,8 @@ def step(
 
 def _cost_dtype(objective, x: jax.Array):
     """The dtype the costs are kept in: that of ``x`` and the objective's, promoted. Without
-    x64, float32 is the widest float, so float32 points need no trace of the objective (a whole
-    copy of it: 0.4 s of the docking program's ~3 s trace)."""
+    x64, float32 is the widest float, so float32 points need no trace of the objective (one more
+    whole trace of it, only for its dtype)."""
     if x.dtype == jnp.float32 and not jax.config.jax_enable_x64:
         return x.dtype
     return jnp.result_type(x.dtype, jax.eval_shape(objective, x).dtype)
