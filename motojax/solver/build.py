@@ -46,7 +46,7 @@ def static_settings(robot: Robot, config: SolverConfig, extra_terms) -> Static:
 
 
 # XLA:CPU options of ``SolverConfig(fast_compile=True)``: the older loop emitter, in place of the
-# MLIR fusion emitters that build each of the program's ~700 kernels apart (compile-cpu.json).
+# MLIR fusion emitters that build each of the program's kernels apart (compile-cpu*.json).
 FAST_COMPILE = {"xla_cpu_use_fusion_emitters": False}
 
 

@@ -283,7 +283,7 @@ def trajectory(robot: Robot, static: Static, key, fld, p: Inputs, goal):
         need = p.min_clearance + CHECK_MARGIN
         order = jnp.argsort(ranks)
         fracs = jnp.asarray(BETWEEN, prev.dtype)
-        end, mid = fracs[:PICKED_AT], fracs[PICKED_AT:]  # where the candidates are checked
+        end, mid = fracs[:PICKED_AT], fracs[PICKED_AT:]  # each candidate's checks; the pick's
 
         def turn(c):
             j, best, dense, pts, _ = c
