@@ -60,3 +60,38 @@ def test_stages_profile_covers_every_stage(tmp_path):
         # the whole program does at least the annealing's work
         assert by_stage[b, "anneal_step"]["seconds"] < by_stage[b, "total"]["seconds"]
         assert by_stage[b, "anneal"]["annealing_steps_mean"] >= 1
+
+
+_TOY = """
+import jax, jax.numpy as jnp
+
+def first(x):
+    return jnp.cumsum(jnp.sin(x) * 2.0)
+
+def second(y):
+    return jnp.sort(y)[::-1] + 1.0
+
+@jax.jit
+def toy(x):
+    return second(first(x))
+
+toy(jnp.arange(64.0)).block_until_ready()
+"""
+
+
+def test_compile_breakdown_attributes_kernels_to_the_functions_they_come_from(tmp_path):
+    """The kernels of a toy program, compiled with XLA's dump on, land on the function whose
+    code they run: the reversal and shift on ``second``, the cumulative sum on ``first``."""
+    from benchmarks.compile_breakdown import OTHER, attribute
+
+    script, dump = tmp_path / "toy.py", tmp_path / "dump"
+    script.write_text(_TOY)
+    env = {**os.environ, "XLA_FLAGS": f"--xla_dump_to={dump}", "JAX_PLATFORMS": "cpu"}
+    subprocess.run([sys.executable, str(script)], env=env, check=True, timeout=300)
+    stages = {("toy.py", "first"): "first", ("toy.py", "second"): "second"}
+    parts = attribute(dump, program="jit_toy", stages=stages)
+    assert parts["first"]["kernels"] >= 1 and parts["second"]["kernels"] >= 1, parts
+    assert set(parts) <= {"first", "second", OTHER}, parts
+    kernels = {p.name for p in dump.glob("*.jit_toy.*.ir-no-opt.ll")}
+    assert sum(p["kernels"] for p in parts.values()) == len(kernels)
+    assert all(p["ir_bytes"] > 0 for p in parts.values())
