@@ -114,14 +114,17 @@ def stand_off(robot: Robot, static: Static, fld, p: Inputs, goal):
     pts, points = check_distances(robot, fld, p, qs)
     dense = jnp.min(points[:-1], -1)
     _, idx = jax.lax.top_k(-jnp.where(dense >= need, dense, jnp.inf), LINE_VERDICTS)
-    rows = jnp.append(idx, APPROACH_CHECKS)  # and the start's
+    # and the start's, repeated up to the waypoints' rows (``BETWEEN``): at one shape, the two
+    # call sites share their kernels (benchmarks/results/compile_breakdown-cpu.json)
+    rows = jnp.concatenate([idx, jnp.full(len(BETWEEN) - LINE_VERDICTS, APPROACH_CHECKS)])
     exact = judged_clearances(robot, static, fld, p, qs[rows], need, points[rows])
     verdict = jnp.arange(APPROACH_CHECKS)[:, None] == idx[None]  # a mask, where .at[] scatters
-    clear = jnp.minimum(dense, jnp.min(jnp.where(verdict, exact[None, :-1], jnp.inf), 1)) >= need
+    line = exact[None, :LINE_VERDICTS]
+    clear = jnp.minimum(dense, jnp.min(jnp.where(verdict, line, jnp.inf), 1)) >= need
     clear = jnp.cumprod(clear.astype(jnp.int32)) > 0  # the line from the goal out, unbroken
     ok = jnp.all((s[None] > back[:, None] + 1e-6) | clear[None], axis=-1)
     d = jnp.max(jnp.where(ok, back, 0.0))
-    return goal.at[:2].add(d * u), exact[-1], within(fld, pts[-1])
+    return goal.at[:2].add(d * u), exact[LINE_VERDICTS], within(fld, pts[-1])
 
 
 def within(fld, pts) -> jax.Array:
