@@ -91,7 +91,9 @@ def stacks(hlo: str) -> dict[str, list[tuple[str, str]]]:
 
     def walk(frame):
         out, seen = [], set()
-        while frame in frames and frame not in seen:  # parent ids count from 1 (0: none)
+        # a parent id is one above the id the table prints its frame under (read off stacks
+        # of known call chains in jax 0.10's dumps)
+        while frame in frames and frame not in seen:
             seen.add(frame)
             loc, parent = frames[frame]
             out.append(locs[loc])
@@ -103,7 +105,7 @@ def stacks(hlo: str) -> dict[str, list[tuple[str, str]]]:
         for m in re.finditer(r"^\s*(?:ROOT )?%([\w.\-]+) = .*?stack_frame_id=(\d+)", hlo, re.M)
     }
     # an instruction without a stack of its own (XLA's rewrites drop some: the dots) takes
-    # that of its first operand that has one
+    # that of the nearest operand, breadth first, that has one
     operands = {
         m.group(1): re.findall(r"%([\w.\-]+)", m.group(2))
         for m in re.finditer(r"^\s*(?:ROOT )?%([\w.\-]+) = [^(]*\((.*?)\)", hlo, re.M)
