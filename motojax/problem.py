@@ -171,8 +171,10 @@ class SolverConfig:
         each new term compiles a new program. No effect on an accelerator.
     collision_kernel: how the annealer's proposals (and ``mj.prepare``'s objective) compute the
         collision term: "jnp" (``kernels.costs.collision``) or "pallas", the fused kernel of
-        ``kernels.pallas_collision`` (query-point transform, field read and hinge in one pass;
-        1.77x the jnp objective's rate on an H200, benchmarks/results/pallas-gpu.json).
+        ``kernels.pallas_collision`` (query-point transform, field read and hinge in one pass):
+        for large batches of ``mj.prepare``'s objective, 2.08x the jnp rate on an H100
+        (benchmarks/results/throughput-gpu.json), but the solve itself is slower with it (1,024
+        problems in 0.375 s against 0.316 s, solve_batch-gpu.json), hence the default.
         Its derivatives are the jnp term's. Pallas compiles it for NVIDIA GPUs; elsewhere it
         runs interpreted, for tests only (slow). The verdict and the waypoints, small batches,
         keep the jnp term (each Pallas call site compiles a kernel of its own).
