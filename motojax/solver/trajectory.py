@@ -62,6 +62,7 @@ PICKED_AT = 2  # BETWEEN's first two: where each candidate is checked, the rest 
 BACK_OFF = (0.1, 0.2, 0.3, 0.45)
 APPROACH_CHECKS = 16
 LINE_VERDICTS = 2  # of those the check points find clear, the closest also judged by the verdict
+assert LINE_VERDICTS < len(BETWEEN)  # with the start's, in the waypoints' rows (``stand_off``)
 TEMPERATURE = 0.1  # of the first round, in units of one step of progress; x0.3 per round
 
 
