@@ -20,7 +20,15 @@ from pathlib import Path
 # scaling sweeps (and, through the persistent cache, scaling's subprocess) reuse it.
 ORDER = ("solver_vs_scipy", "docking_suite", "scaling", "throughput", "fk")
 # each of these compiles its own programs: reference runs only
-FULL_ONLY = ("solve_batch", "startup", "stages", "compile", "oracle", "generalisation")
+FULL_ONLY = (
+    "solve_batch",
+    "startup",
+    "stages",
+    "compile",
+    "compile_breakdown",
+    "oracle",
+    "generalisation",
+)
 
 
 def main(argv: Sequence[str] | None = None) -> int:
