@@ -27,7 +27,7 @@ from benchmarks import common
 
 HOLONOMIC = common.ROOT / "tests" / "assets" / "holonomic_arm.xml"
 
-_CHILD = r"""
+CHILD = r"""
 import json, sys, time
 import numpy as np
 import motojax as mj
@@ -64,7 +64,7 @@ def measure(name: str, quick: bool, fast: bool) -> dict:
     env = common.subprocess_env() | {"MOTOJAX_CACHE_DIR": "off"}
     flags = ["1" if quick else "0", str(HOLONOMIC), "1" if fast else "0"]
     out = subprocess.run(
-        [sys.executable, "-c", _CHILD, name, *flags],
+        [sys.executable, "-c", CHILD, name, *flags],
         env=env,
         capture_output=True,
         text=True,

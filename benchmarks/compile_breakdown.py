@@ -1,14 +1,15 @@
 """Where the docking program's compile goes: its XLA:CPU kernels by solver stage.
 
 XLA:CPU compiles each kernel of a program (a fusion, a dot, ...) as a module of its own through
-LLVM, so a stage's share of the kernels, and of their LLVM IR, is its share of the compile
-(benchmarks/results/compile-cpu.json: ~28 CPU-ms a kernel). Unlike the seconds, which vary by
-+-2 s between runs on a shared VM, the counts do not vary: they say whether a change to the
-program makes it smaller to compile.
+LLVM, so a stage's share of the kernels, and of their LLVM IR, is about its share of the compile
+(compile-cpu-ba8a0b8.json: the Stretch's first solve took 32.7 CPU-s, tracing included, for
+its 720 kernels). Unlike the seconds, which vary by +-2 s between runs on a shared VM, the
+counts do not vary: they say whether a change to the program makes it smaller to compile.
 
-Each robot compiles the default docking program once, in a subprocess that has XLA dump the
-program (``--xla_dump_to``, a temporary directory); each kernel is attributed to the innermost
-solver stage on the Python stack of its root instruction (the dump's stack frames).
+Each robot compiles the default docking program once, in the compile benchmark's subprocess
+with XLA dumping the program (``--xla_dump_to``, a temporary directory); each kernel is
+attributed to the innermost solver stage on the Python stack of its root instruction (the
+dump's stack frames).
 
     python -m benchmarks.compile_breakdown [--quick] [--out DIR]
 """
@@ -25,7 +26,7 @@ from collections.abc import Sequence
 from pathlib import Path
 
 from benchmarks import common
-from benchmarks.compile import HOLONOMIC
+from benchmarks import compile as compile_benchmark
 
 PROGRAM = "jit_dock_many"
 # (file, function) -> stage; the innermost frame that matches names the kernel's stage
@@ -45,22 +46,6 @@ STAGES = {
     ("trajectory.py", "trajectory"): "trajectory",
 }
 OTHER = "unattributed (batching, kernels without a stack)"
-
-_CHILD = r"""
-import sys
-import motojax as mj
-name, holonomic, quick = sys.argv[1], sys.argv[2], sys.argv[3] == "1"
-if name == "stretch":
-    robot = mj.load_robot("stretch")
-else:
-    arm = [f"arm_j{i}" for i in range(1, 8)]
-    robot = mj.Robot.from_mjcf(holonomic, base_joints=("joint_x", "joint_y", "joint_th"),
-                               arm_joints=arm, keypoint_sites=["grasp"], name="holonomic_arm")
-budget = dict(num_chains=16, proposals_per_chain=32, max_steps=10) if quick else {}
-ps = mj.scenes.generate("kitchen", seed=0)
-scene = mj.Scene.from_points(ps.points, voxel_size=0.02)
-mj.solve_batch(robot, [scene], [ps.targets[0]], config=mj.SolverConfig(**budget))
-"""
 
 
 def _section(hlo: str, name: str) -> list[str]:
@@ -149,37 +134,28 @@ def measure(name: str, quick: bool) -> list[dict]:
             "XLA_FLAGS": f"{os.environ.get('XLA_FLAGS', '')} --xla_dump_to={dump}".strip(),
             "JAX_PLATFORMS": "cpu",
         }
-        flags = [str(HOLONOMIC), "1" if quick else "0"]
+        # the compile benchmark's solves, at the default settings (not fast_compile)
+        flags = ["1" if quick else "0", str(compile_benchmark.HOLONOMIC), "0"]
         subprocess.run(
-            [sys.executable, "-c", _CHILD, name, *flags],
+            [sys.executable, "-c", compile_benchmark.CHILD, name, *flags],
             env=env,
             check=True,
             capture_output=True,
             text=True,
         )
         parts = attribute(Path(dump))
-    kernels = sum(p["kernels"] for p in parts.values())
-    ir = sum(p["ir_bytes"] for p in parts.values())
-    rows = [
+    parts = dict(sorted(parts.items(), key=lambda kv: -kv[1]["ir_bytes"]))
+    total = {key: sum(p[key] for p in parts.values()) for key in ("kernels", "ir_bytes")}
+    return [
         {
             "robot": name,
             "stage": stage,
             "kernels": p["kernels"],
             "ir_kb": round(p["ir_bytes"] / 1e3),
-            "kernel_share": round(p["kernels"] / kernels, 3),
-            "ir_share": round(p["ir_bytes"] / ir, 3),
+            "kernel_share": round(p["kernels"] / total["kernels"], 3),
+            "ir_share": round(p["ir_bytes"] / total["ir_bytes"], 3),
         }
-        for stage, p in sorted(parts.items(), key=lambda kv: -kv[1]["ir_bytes"])
-    ]
-    return rows + [
-        {
-            "robot": name,
-            "stage": "total",
-            "kernels": kernels,
-            "ir_kb": round(ir / 1e3),
-            "kernel_share": 1.0,
-            "ir_share": 1.0,
-        }
+        for stage, p in [*parts.items(), ("total", total)]
     ]
 
 
