@@ -115,8 +115,8 @@ def stand_off(robot: Robot, static: Static, fld, p: Inputs, goal):
     pts, points = check_distances(robot, fld, p, qs)
     dense = jnp.min(points[:-1], -1)
     _, idx = jax.lax.top_k(-jnp.where(dense >= need, dense, jnp.inf), LINE_VERDICTS)
-    # and the start's, repeated up to the waypoints' rows (``BETWEEN``): at one shape, the two
-    # call sites share their kernels (benchmarks/results/compile_breakdown-cpu.json)
+    # those rows and the start's, the start repeated up to the waypoints' rows (``BETWEEN``): at
+    # one shape, the two call sites share their kernels (results/compile_breakdown-cpu*.json)
     rows = jnp.concatenate([idx, jnp.full(len(BETWEEN) - LINE_VERDICTS, APPROACH_CHECKS)])
     exact = judged_clearances(robot, static, fld, p, qs[rows], need, points[rows])
     verdict = jnp.arange(APPROACH_CHECKS)[:, None] == idx[None]  # a mask, where .at[] scatters
