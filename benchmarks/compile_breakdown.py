@@ -6,7 +6,7 @@ LLVM, so a stage's share of the kernels, and of their LLVM IR, is about its shar
 its 720 kernels). Unlike the seconds, which vary by +-2 s between runs on a shared VM, the
 counts do not vary: they say whether a change to the program makes it smaller to compile.
 
-Each robot compiles the docking program once with XLA's MLIR fusion emitters
+Each robot compiles the docking program (its two halves) once with XLA's MLIR fusion emitters
 (``fast_compile=False``; the default's older loop emitter partitions the same program into
 fewer, larger kernels, most without the stack frames that name a stage), in the compile
 benchmark's subprocess with XLA dumping the program (``--xla_dump_to``, a temporary
@@ -30,7 +30,8 @@ from pathlib import Path
 from benchmarks import common
 from benchmarks import compile as compile_benchmark
 
-PROGRAM = "jit_dock_many"
+# the docking program's two halves (solver.batching), compiled side by side
+PROGRAMS = ("jit_search_many", "jit_drive_many")
 # (file, function) -> stage; the innermost frame that matches names the kernel's stage
 STAGES = {
     ("touch.py", "place"): "anneal: touch placement",
@@ -110,7 +111,7 @@ def stacks(hlo: str) -> dict[str, list[tuple[str, str]]]:
     return found
 
 
-def attribute(dump: Path, program: str = PROGRAM, stages: dict = STAGES) -> dict[str, dict]:
+def attribute(dump: Path, program: str, stages: dict = STAGES) -> dict[str, dict]:
     """stage -> {"kernels", "ir_bytes"} for the kernels of ``program`` in the XLA:CPU dump
     directory ``dump`` (one ``*.ir-no-opt.ll`` file per kernel)."""
     texts = sorted(dump.glob(f"*.{program}.cpu_after_optimizations.txt"))
@@ -146,7 +147,11 @@ def measure(name: str, quick: bool) -> list[dict]:
             capture_output=True,
             text=True,
         )
-        parts = attribute(Path(dump))
+        parts = collections.defaultdict(lambda: {"kernels": 0, "ir_bytes": 0})
+        for program in PROGRAMS:
+            for stage, p in attribute(Path(dump), program).items():
+                for key in p:
+                    parts[stage][key] += p[key]
     parts = dict(sorted(parts.items(), key=lambda kv: -kv[1]["ir_bytes"]))
     total = {key: sum(p[key] for p in parts.values()) for key in ("kernels", "ir_bytes")}
     return [

@@ -8,7 +8,7 @@ proposals_per_chain proposals: the anneal's time at ``max_steps`` 1 and 5, diffe
 ``polish`` (the two-step-size descent from the best chains), ``repair`` (``stages.judge``: the
 verdicts of the polished pose, of its repair and of the alternatives, and the repair's descent
 on the criteria), ``trajectory`` (Algorithm 1's waypoints) and ``total`` (the whole
-``dock_one``, as the solver runs it). The shares are stage time over ``total``. B = 1 rows are
+``dock_one``: the solver's two programs, ``dock_search`` and ``dock_drive``, in one). The shares are stage time over ``total``. B = 1 rows are
 medians over ``ALONE`` problems solved one at a time (``share_max``: the largest of their
 shares), and the ``mj.solve`` row the median wall time of a warm ``mj.solve`` of each (what a
 user waits for: host work and retries included), each timed right after its stages; B > 1 rows

@@ -31,6 +31,7 @@ import time
 import weakref
 import zlib
 from collections.abc import Callable
+from concurrent.futures import ThreadPoolExecutor
 from functools import cache
 from pathlib import Path
 from typing import Any
@@ -289,9 +290,10 @@ def program_key(name: str, robot, static, args) -> str | None:
         return None
 
 
-def load_program(name: str, robot, static, args) -> tuple[Any, str] | None:
-    """``(compiled, how)`` for program ``name``: ``how`` is "memory" (loaded before in this
-    process) or "loaded" (read from the disk cache). None when there is no usable entry."""
+def load_programs(name: str, robot, static, args) -> tuple[tuple, str] | None:
+    """``(compiled, how)`` for entry ``name``: its compiled programs (a tuple, in the order
+    ``compile_programs`` was given them) and ``how``: "memory" (loaded before in this process)
+    or "loaded" (read from the disk cache). None when there is no usable entry."""
     key = program_key(name, robot, static, args)
     folder = _folder("programs")
     if key is None or folder is None:
@@ -304,7 +306,7 @@ def load_program(name: str, robot, static, args) -> tuple[Any, str] | None:
         return None
     t0 = time.perf_counter()
     try:
-        compiled = _read_program(path, key)
+        compiled = _read_programs(path, key)
         os.utime(path)  # most recently used
     except Exception as err:  # any unreadable entry: compile instead
         log.warning("ignoring cached program %s (%s: %s); compiling", path, type(err).__name__, err)
@@ -325,32 +327,47 @@ def forget_programs() -> None:
     _LOADED.clear()
 
 
-# Whether compile_program stores what it compiles (the test process turns it off: see conftest).
+# Whether compile_programs stores what it compiles (the test process turns it off: see conftest).
 SAVE_PROGRAMS = True
 
 
-def compile_program(name: str, jitted, robot, static, args, options=None):
-    """``jitted.lower(robot, static, *args).compile(options)``, stored in the program cache.
+def compile_programs(name: str, programs, robot, static, args, options=None) -> tuple:
+    """Each ``(jitted, more)`` of ``programs`` lowered at ``(robot, static, *args, *more(lowered))``
+    (``more``: None, or the extra arguments given the Lowered programs before it) and compiled
+    with XLA ``options``; returns the compiled programs, stored together in the program cache
+    as entry ``name``. Each compiles in a thread of its own as soon as it is lowered: XLA
+    compiles without Python's lock, so one program compiles while the next one traces.
 
     The compile goes past JAX's persistent cache: an executable JAX read from there serialises
     without parts of its code (XLA:CPU, jax 0.10: "Function ... not found" when the copy runs),
     so the program cache must hold a fresh compile, and JAX's cache gets no copy of it. Should
-    JAX still read an old entry of this program, nothing is stored and its old entries are
-    removed, so that the next process compiles it afresh. ``options``: XLA compiler options;
-    where this XLA has none of that name, the program compiles with its defaults (logged).
+    JAX still read an old entry of these programs, nothing is stored and their old entries are
+    removed, so that the next process compiles them afresh. Where this XLA has no option of a
+    name in ``options``, the programs compile with its defaults (logged).
     """
     if not SAVE_PROGRAMS or program_key(name, robot, static, args) is None:
-        return _compile(jitted.lower(robot, static, *args), options)
+        return _compile_all(programs, robot, static, args, options)
     if _folder("programs") is None:
-        return _compile(jitted.lower(robot, static, *args), options)
+        return _compile_all(programs, robot, static, args, options)
     hits = _XLA_HITS[0]
     with _no_xla_cache_writes():
-        compiled = _compile(jitted.lower(robot, static, *args), options)
+        compiled = _compile_all(programs, robot, static, args, options)
     if _XLA_HITS[0] != hits:
-        _drop_xla_entries(f"jit_{jitted.__name__}")
+        for jitted, _ in programs:
+            _drop_xla_entries(f"jit_{jitted.__name__}")
     else:
-        save_program(name, robot, static, args, compiled)
+        save_programs(name, robot, static, args, compiled)
     return compiled
+
+
+def _compile_all(programs, robot, static, args, options) -> tuple:
+    lowered, futures = [], []
+    with ThreadPoolExecutor(max_workers=len(programs), thread_name_prefix="compile") as pool:
+        for jitted, more in programs:
+            extra = more(lowered) if more is not None else ()
+            lowered.append(jitted.lower(robot, static, *args, *extra))
+            futures.append(pool.submit(_compile, lowered[-1], options))
+        return tuple(f.result() for f in futures)
 
 
 def _compile(lowered, options):
@@ -366,7 +383,7 @@ def _compile(lowered, options):
 
 
 _XLA_HITS = [0]  # reads from JAX's persistent cache in this process
-_WRITES_OFF = {"depth": 0, "saved": None}  # compile_program calls in flight (any thread)
+_WRITES_OFF = {"depth": 0, "saved": None}  # compile_programs calls in flight (any thread)
 _WRITES_LOCK = threading.Lock()
 
 
@@ -407,9 +424,9 @@ def _drop_xla_entries(module: str) -> None:
     log.info("%s came from JAX's cache: not stored; removed %d old entries", module, removed)
 
 
-def save_program(name: str, robot, static, args, compiled) -> None:
-    """Store a freshly compiled program (before its first run: XLA:CPU cannot serialise some
-    executables once they have run). Failures are logged, never raised."""
+def save_programs(name: str, robot, static, args, compiled: tuple) -> None:
+    """Store freshly compiled programs as one entry (before their first run: XLA:CPU cannot
+    serialise some executables once they have run). Failures are logged, never raised."""
     key = program_key(name, robot, static, args)
     folder = _folder("programs")
     if key is None or folder is None:
@@ -417,9 +434,9 @@ def save_program(name: str, robot, static, args, compiled) -> None:
     from jax.experimental import serialize_executable
 
     try:
-        blob, in_tree, out_tree = serialize_executable.serialize(compiled)
-        devices = [d.id for d in compiled._executable.xla_executable.local_devices()]
-        payload = pickle.dumps((key, blob, in_tree, out_tree, devices), protocol=5)
+        parts = [serialize_executable.serialize(c) for c in compiled]
+        devices = [d.id for d in compiled[0]._executable.xla_executable.local_devices()]
+        payload = pickle.dumps((key, parts, devices), protocol=5)
         _write_atomic(folder / f"{name}-{key[:32]}.bin", _FORMAT + zlib.compress(payload, 1))
     except Exception as err:  # an unserialisable program still solves; it just is not cached
         log.warning("could not cache the compiled %s (%s: %s)", name, type(err).__name__, err)
@@ -427,18 +444,20 @@ def save_program(name: str, robot, static, args, compiled) -> None:
     _evict(folder.glob("*.bin"), lambda sizes: sum(sizes) > _MAX_PROGRAM_BYTES)
 
 
-def _read_program(path: Path, key: str):
+def _read_programs(path: Path, key: str) -> tuple:
     from jax.experimental import serialize_executable
 
     data = path.read_bytes()
     if not data.startswith(_FORMAT):
         raise ValueError("not a motojax program file")
-    stored, blob, in_tree, out_tree, ids = pickle.loads(zlib.decompress(data[len(_FORMAT) :]))
+    stored, parts, ids = pickle.loads(zlib.decompress(data[len(_FORMAT) :]))
     if stored != key:
         raise ValueError("the entry was written for other inputs")
     by_id = {d.id: d for d in jax.local_devices()}
-    return serialize_executable.deserialize_and_load(
-        blob, in_tree, out_tree, execution_devices=[by_id[i] for i in ids]
+    devices = [by_id[i] for i in ids]
+    return tuple(
+        serialize_executable.deserialize_and_load(blob, ins, outs, execution_devices=devices)
+        for blob, ins, outs in parts
     )
 
 

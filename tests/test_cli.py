@@ -63,7 +63,7 @@ def demo_run(tmp_path_factory):
     test cache, where the subprocesses below load it untraced. The test process stores no
     programs otherwise (conftest), and the session robot's copy of this one, compiled by
     earlier tests, is in memory only; JAX's persistent cache is off for this compile, since a
-    program JAX read from there is not stored (``_cache.compile_program``)."""
+    program JAX read from there is not stored (``_cache.compile_programs``)."""
     folder = tmp_path_factory.mktemp("demo")
     robot = mj.load_robot("stretch")
     saved = _cache.SAVE_PROGRAMS, jax.config.jax_enable_compilation_cache
@@ -161,7 +161,7 @@ def test_tests_use_a_temporary_cache(demo_run):
         assert root.resolve().is_relative_to(Path(tempfile.gettempdir()).resolve())
     assert Path(jax.config.jax_compilation_cache_dir).resolve().is_relative_to(root.resolve())
     # the demo's program was stored there
-    assert any((root / "programs").glob("dock_many-*.bin"))
+    assert any((root / "programs").glob("docking-*.bin"))
 
 
 def test_demo_runs_without_open3d(demo_run, tmp_path):

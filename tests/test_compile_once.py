@@ -66,11 +66,13 @@ def two_processes(tmp_path_factory):
 
 def test_second_process_loads_the_solver_untraced(two_processes):
     cache, (cold, cold_log), (warm, warm_log) = two_processes
-    assert (cold["compiled"], cold["loaded"]) == (1, 0) and _traced(cold_log, "dock_many")
-    assert len(list((cache / "programs").glob("dock_many-*.bin"))) == 1
+    halves = ("search_many", "drive_many")  # the docking program's two halves: one entry
+    assert (cold["compiled"], cold["loaded"]) == (1, 0)
+    assert all(_traced(cold_log, name) for name in halves)
+    assert len(list((cache / "programs").glob("docking-*.bin"))) == 1
     assert (warm["compiled"], warm["loaded"]) == (0, 1)
-    assert not _traced(warm_log, "dock_many"), warm_log
-    assert "Compiling jit(dock_many)" not in warm_log
+    assert not any(_traced(warm_log, name) for name in halves), warm_log
+    assert not any(f"Compiling jit({name})" in warm_log for name in halves)
     assert warm["q"] == cold["q"]
     assert warm["compile"] < 0.25 * cold["compile"], (cold["compile"], warm["compile"])
 
@@ -78,7 +80,7 @@ def test_second_process_loads_the_solver_untraced(two_processes):
 @pytest.mark.slow  # a fresh compile in a subprocess: ~35 s
 def test_corrupt_program_entry_falls_back_to_compiling(two_processes):
     cache, (cold, _), _ = two_processes
-    (entry,) = (cache / "programs").glob("dock_many-*.bin")
+    (entry,) = (cache / "programs").glob("docking-*.bin")
     entry.write_bytes(entry.read_bytes()[: entry.stat().st_size // 3])
     fresh, log = _solve_in_fresh_process(cache)
     assert "ignoring cached program" in log
@@ -228,7 +230,7 @@ def test_fast_compile_passes_its_options_to_xla_and_still_docks(stretch, monkeyp
     config = mj.SolverConfig(**SMALL, fast_compile=True)
     with caplog.at_level("WARNING", logger="motojax"):
         res = mj.solve(stretch, scene, mj.DockingProblem(ps.targets[0]), config, seed=0)
-    assert seen == [build.FAST_COMPILE]
+    assert seen == [build.FAST_COMPILE] * 2  # the two halves of the docking program
     assert not [r for r in caplog.records if "XLA's defaults" in r.getMessage()]
     assert res.stats["program"] == "compiled"
     judge = reference.Judge(

@@ -16,7 +16,7 @@ import pytest
 import motojax as mj
 from motojax import _cache, scene
 from motojax import robot as robot_module
-from motojax.solver import build
+from motojax.solver import batching, build
 
 
 @pytest.fixture
@@ -51,22 +51,52 @@ def _args(n=3, dtype=np.float32):
     return (jnp.asarray(np.arange(2 * n, dtype=dtype).reshape(n, 2)),)
 
 
+def _compile(model, settings, args):
+    (compiled,) = _cache.compile_programs("tiny", [(_program, None)], model, settings, args)
+    return compiled
+
+
 def _load(model, settings, args):
-    loaded = _cache.load_program("tiny", model, settings, args)
-    return None if loaded is None else loaded[0]
+    loaded = _cache.load_programs("tiny", model, settings, args)
+    return None if loaded is None else loaded[0][0]
 
 
 def test_a_stored_program_loads_untraced_for_equal_inputs(cache_dir):
     settings, args = _Settings(2), _args()
-    compiled = _cache.compile_program("tiny", _program, _Model(1.5), settings, args)
+    compiled = _compile(_Model(1.5), settings, args)
     assert len(list((cache_dir / "programs").glob("tiny-*.bin"))) == 1
     traces = len(TRACES)
     twin = _Model(1.5)  # a new object with the same arrays: as in a new process
-    loaded, how = _cache.load_program("tiny", twin, settings, args)
+    (loaded,), how = _cache.load_programs("tiny", twin, settings, args)
     assert how == "loaded" and _cache.loaded_count(twin) == 1
     assert len(TRACES) == traces  # nothing was traced
     np.testing.assert_array_equal(loaded(*args), compiled(*args))
-    assert _cache.load_program("tiny", twin, settings, args)[1] == "memory"
+    assert _cache.load_programs("tiny", twin, settings, args)[1] == "memory"
+
+
+@partial(jax.jit, static_argnums=(0, 1))
+def _then(model, settings, x, y):  # a second program, of the first one's output
+    return x[:, 0] * y + model.scale[1]
+
+
+def test_a_chain_of_programs_is_one_entry_of_programs_lowered_in_turn(cache_dir):
+    settings, args, model = _Settings(2), _args(), _Model(1.5)
+    seen = []
+
+    def outputs(lowered):  # the second program lowers at the first one's output shapes
+        seen.append(len(lowered))
+        return (jax.ShapeDtypeStruct(lowered[0].out_info.shape, lowered[0].out_info.dtype),)
+
+    first, then = _cache.compile_programs(
+        "chain", [(_program, None), (_then, outputs)], model, settings, args
+    )
+    assert seen == [1] and len(list((cache_dir / "programs").glob("chain-*.bin"))) == 1
+    y = first(*args)
+    expected = np.asarray(_then(model, settings, *args, _program(model, settings, *args)))
+    np.testing.assert_allclose(np.asarray(then(*args, y)), expected)
+    (a, b), how = _cache.load_programs("chain", _Model(1.5), settings, args)
+    assert how == "loaded"
+    np.testing.assert_array_equal(np.asarray(b(*args, a(*args))), np.asarray(then(*args, y)))
 
 
 @pytest.mark.parametrize(
@@ -75,7 +105,7 @@ def test_a_stored_program_loads_untraced_for_equal_inputs(cache_dir):
 )
 def test_a_changed_input_does_not_load_the_stored_program(cache_dir, change):
     settings, args, model = _Settings(2), _args(), _Model(1.5)
-    _cache.compile_program("tiny", _program, model, settings, args)
+    _compile(model, settings, args)
     if change == "settings":
         settings = _Settings(3)
     elif change == "shape":
@@ -91,20 +121,20 @@ def test_a_changed_input_does_not_load_the_stored_program(cache_dir, change):
 def test_a_damaged_entry_is_ignored_with_a_warning(cache_dir, caplog, damage):
     settings, args = _Settings(2), _args()
     expected = np.asarray(_program(_Model(1.5), settings, *args))
-    _cache.compile_program("tiny", _program, _Model(1.5), settings, args)
+    _compile(_Model(1.5), settings, args)
     (path,) = (cache_dir / "programs").glob("tiny-*.bin")
     if damage == "garbage":
         path.write_bytes(os.urandom(2000))
     elif damage == "truncated":
         path.write_bytes(path.read_bytes()[: path.stat().st_size // 2])
     else:  # a valid entry of another program under this one's name
-        _cache.compile_program("tiny", _program, _Model(1.5), _Settings(3), args)
+        _compile(_Model(1.5), _Settings(3), args)
         other = next(p for p in (cache_dir / "programs").glob("tiny-*.bin") if p != path)
         other.replace(path)
     with caplog.at_level(logging.WARNING, logger="motojax"):
         assert _load(_Model(1.5), settings, args) is None
     assert "ignoring cached program" in caplog.text
-    again = _cache.compile_program("tiny", _program, _Model(1.5), settings, args)  # rewrites it
+    again = _compile(_Model(1.5), settings, args)  # rewrites it
     np.testing.assert_array_equal(again(*args), expected)
     np.testing.assert_array_equal(_load(_Model(1.5), settings, args)(*args), expected)
 
@@ -135,7 +165,7 @@ def test_the_docking_key_follows_static_settings_and_shapes(stretch):
     assert coarse.grid_shape != fine.grid_shape
     a = build.static_settings(stretch, mj.SolverConfig(max_steps=20), None)
     b = build.static_settings(stretch, mj.SolverConfig(max_steps=21), None)
-    key = partial(_cache.program_key, "dock_many", stretch)
+    key = partial(_cache.program_key, batching.PROGRAM, stretch)
     assert key(a, (coarse.field,)) == key(a, (coarse.field,))
     assert key(a, (coarse.field,)) != key(b, (coarse.field,))
     assert key(a, (coarse.field,)) != key(a, (fine.field,))
@@ -183,11 +213,11 @@ OFF_SCRIPT = """
 import jax, numpy as np
 import motojax as mj
 from motojax import _cache
-from tests.test_startup import _Model, _Settings, _args, _program
+from tests.test_startup import _Model, _Settings, _args, _compile
 _cache._MIN_FIELD_SECONDS = 0.0
 _cache.cached_robot("stretch")
 mj.Scene.from_points(mj.scenes.generate("fridge", 0).points, voxel_size=0.04)
-out = _cache.compile_program("tiny", _program, _Model(1.0), _Settings(2), _args())(*_args())
+out = _compile(_Model(1.0), _Settings(2), _args())(*_args())
 print(jax.config.jax_compilation_cache_dir, _cache.cache_root(), out.sum())
 """
 

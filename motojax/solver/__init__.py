@@ -3,8 +3,9 @@ size), laid out as a pipeline:
 
     inputs.py      what the program takes and gives (Inputs, Static, Answer)
     objective.py   the one objective every stage scores with (MoTo terms, region, user terms)
-    stages.py      the device stages, ``dock_one`` = anneal -> polish -> repair -> trajectory
-                   (trajectory.py) -> verify; each under ``jax.named_scope``
+    stages.py      the device stages, ``dock_one`` = ``dock_search`` (anneal -> polish ->
+                   judge) then ``dock_drive`` (trajectory.py -> the final verdict), compiled
+                   as two programs side by side; each stage under ``jax.named_scope``
     criteria.py    the verdict's criteria table (device verdict and host report)
     build.py       host preparation (checked inputs, search box, regions, cropped fields)
     batching.py    batches, passes, sharding, the compile cache, memory checks

@@ -19,17 +19,18 @@ from motojax import _cache
 from motojax._progress import progress
 from motojax.problem import SolverConfig
 from motojax.robot import Robot
+from motojax.solver import stages
 from motojax.solver.build import compiler_options, stack, static_settings
 from motojax.solver.inputs import Answer, Inputs, Static
 from motojax.solver.objective import coarsen_factor
-from motojax.solver.stages import dock_one
+from motojax.solver.stages import Found
 
 
-@partial(jax.jit, static_argnames=("robot", "static"))
-def dock_many(robot: Robot, static: Static, seeds, fld, problems: Inputs) -> Answer:
-    """``dock_one`` over a leading batch axis of seeds (uint32) and problems, one compiled
-    call. The keys are made inside the program: made outside, they would cost a small compile
-    of their own in every new process.
+def each(stage, robot: Robot, static: Static, seeds, fld, problems: Inputs, *rows):
+    """``stage(robot, static, key, fld, p, *row)`` (a ``stages.dock_*`` half) over a leading
+    batch axis of seeds (uint32), problems and ``rows`` (the first half's answers), in one
+    program. The keys are made inside the program: made outside, they would cost a small
+    compile of their own in every new process.
 
     ``fld`` is one field shared by every problem, or (many worlds) fields stacked along a
     leading batch axis, one per problem; the problems' region grid likewise (``build.stack``:
@@ -47,21 +48,27 @@ def dock_many(robot: Robot, static: Static, seeds, fld, problems: Inputs) -> Ans
     def own(p: Inputs) -> Inputs:
         return p if region.values.ndim == 3 else p._replace(region=region)
 
-    def many(seeds, fld, problems):
+    def many(seeds, fld, problems, *rows):
         keys = jax.vmap(jax.random.key)(seeds)
-        one = partial(dock_one, robot, dataclasses.replace(static, alone=False))
-        in_axes = (0, 0 if batched else None, 0)
-        return jax.vmap(lambda k, f, p: one(k, f, own(p)), in_axes=in_axes)(keys, fld, problems)
+        one = partial(stage, robot, dataclasses.replace(static, alone=False))
+        in_axes = (0, 0 if batched else None, 0) + (0,) * len(rows)
+        return jax.vmap(lambda k, f, p, *r: one(k, f, own(p), *r), in_axes=in_axes)(
+            keys, fld, problems, *rows
+        )
+
+    def with_field(xs):  # a problem's inputs, the shared field put back where there is one
+        return xs if batched else (xs[0], fld, *xs[1:])
 
     def alone(xs):  # one problem unbatched: its conditional stages really branch
-        seed, f, problem = xs if batched else (xs[0], fld, xs[1])
-        return dock_one(robot, static, jax.random.key(seed), f, own(problem))
+        seed, f, problem, *r = with_field(xs)
+        return stage(robot, static, jax.random.key(seed), f, own(problem), *r)
 
+    per_problem = (seeds, fld, problems, *rows) if batched else (seeds, problems, *rows)
     n, c = seeds.shape[0], static.per_pass
     if n == 1 or c == 1:
-        return jax.lax.map(alone, (seeds, fld, problems) if batched else (seeds, problems))
+        return jax.lax.map(alone, per_problem)
     if not c or c >= n:
-        return many(seeds, fld, problems)
+        return many(seeds, fld, problems, *rows)
 
     def split(a):  # (n, ...) -> (n / c passes, c, ...), interleaved
         return a.reshape(c, n // c, *a.shape[1:]).swapaxes(0, 1)
@@ -69,12 +76,53 @@ def dock_many(robot: Robot, static: Static, seeds, fld, problems: Inputs) -> Ans
     def merge(a):
         return a.swapaxes(0, 1).reshape(n, *a.shape[2:])
 
-    per_problem = (seeds, fld, problems) if batched else (seeds, problems)
-    out = jax.lax.map(
-        lambda xs: many(*xs) if batched else many(xs[0], fld, xs[1]),
-        jax.tree.map(split, per_problem),
-    )
+    out = jax.lax.map(lambda xs: many(*with_field(xs)), jax.tree.map(split, per_problem))
     return jax.tree.map(merge, out)
+
+
+def search_many(robot: Robot, static: Static, seeds, fld, problems: Inputs) -> Found:
+    """``stages.dock_search`` of a batch (``each``)."""
+    return each(stages.dock_search, robot, static, seeds, fld, problems)
+
+
+@partial(jax.jit, static_argnames=("robot", "static"))
+def drive_many(robot: Robot, static: Static, seeds, fld, problems: Inputs, found: Found):
+    """``stages.dock_drive`` of a batch (``each``), from ``search_many``'s answers."""
+    return each(stages.dock_drive, robot, static, seeds, fld, problems, found)
+
+
+class Program:
+    """The compiled docking program of one shape: its two halves (``search_many`` and
+    ``drive_many``), compiled side by side and called as one."""
+
+    def __init__(self, search, drive):
+        self.search, self.drive = search, drive
+
+    def __call__(self, seeds, fld, problems: Inputs) -> Answer:
+        return self.drive(seeds, fld, problems, self.search(seeds, fld, problems))
+
+    def memory_analysis(self):
+        """XLA's memory analysis of the half that needs more device memory (the search's
+        answers are arguments of the drive)."""
+        parts = [half.memory_analysis() for half in (self.search, self.drive)]
+        if any(m is None for m in parts):
+            return None
+        return max(parts, key=lambda m: m.temp_size_in_bytes + m.argument_size_in_bytes)
+
+
+def programs(rows):
+    """``_cache.compile_programs``'s list for the docking program: the search, its answers
+    placed as ``rows`` (the seeds' sharding: every answer has the batch axis first), and the
+    drive, lowered at those answers' shapes while the search compiles."""
+    search = jax.jit(search_many, static_argnames=("robot", "static"), out_shardings=rows)
+
+    def answers(lowered):
+        specs = lowered[0].out_info
+        return (
+            jax.tree.map(lambda s: jax.ShapeDtypeStruct(s.shape, s.dtype, sharding=rows), specs),
+        )
+
+    return [(search, None), (drive_many, answers)]
 
 
 def batch_bucket(n: int) -> int:
@@ -82,12 +130,13 @@ def batch_bucket(n: int) -> int:
     return 1 << max(0, (n - 1).bit_length())
 
 
+PROGRAM = "docking"  # the program cache's name for its entries
 _COMPILED: weakref.WeakKeyDictionary = weakref.WeakKeyDictionary()
 _COUNTS: weakref.WeakKeyDictionary = weakref.WeakKeyDictionary()  # robot -> programs compiled
 
 
 def compiled(robot: Robot, static: Static, *args, verbose: bool = True):
-    """The compiled ``dock_many`` for these static settings and argument shapes, the seconds
+    """The compiled docking ``Program`` for these static settings and argument shapes, the seconds
     spent getting it now and where it came from: "compiled", "loaded" (untraced, from
     motojax's program cache in ``_cache``; not counted by ``compile_count``) or "memory"
     (this process had it: 0.0 s)."""
@@ -97,18 +146,20 @@ def compiled(robot: Robot, static: Static, *args, verbose: bool = True):
     if key in per_robot:
         return per_robot[key], 0.0, "memory"
     t0 = time.perf_counter()
-    loaded = _cache.load_program("dock_many", robot, static, args)
+    loaded = _cache.load_programs(PROGRAM, robot, static, args)
     if loaded is not None:
-        fn, how = loaded
-        return fn, (0.0 if how == "memory" else time.perf_counter() - t0), how
+        halves, how = loaded
+        per_robot[key] = Program(*halves)
+        return per_robot[key], (0.0 if how == "memory" else time.perf_counter() - t0), how
     release_if_crowded()
     per_robot = _COMPILED.setdefault(robot, {})
     what = f"compiling the docking program for {robot.name} (once per shape; tens of seconds)"
     with progress(what, verbose):
         options = compiler_options(static)
-        per_robot[key] = _cache.compile_program(
-            "dock_many", dock_many, robot, static, args, options
+        halves = _cache.compile_programs(
+            PROGRAM, programs(args[0].sharding), robot, static, args, options
         )
+        per_robot[key] = Program(*halves)
     _COUNTS[robot] = _COUNTS.get(robot, 0) + 1
     return per_robot[key], time.perf_counter() - t0, "compiled"
 

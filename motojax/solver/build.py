@@ -218,7 +218,7 @@ def region_field(region: BaseRegion | None, fld: field_lib.Field) -> region_lib.
 
 def stack(items: Sequence[Inputs]) -> Inputs:
     """Problems stacked along a new leading axis. A region grid that every problem shares (one
-    object: a shared field's, ``api.solve_batch``) stays one, unstacked (``dock_many`` reads
+    object: a shared field's, ``api.solve_batch``) stays one, unstacked (``batching.each`` reads
     it so); else the grids are padded to one shape and stacked."""
     first = items[0].region
     if all(p.region is first for p in items):

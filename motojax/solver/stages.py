@@ -1,8 +1,9 @@
 """The device stages of one docking solve, each a pure function under ``jax.named_scope``, and
 ``dock_one``, their chain:
 
-    anneal -> polish -> judge (verify, repair, verify the repair and the alternatives)
-           -> trajectory
+    dock_search: anneal -> polish -> judge (verify, repair, verify the repair and the
+                 alternatives)
+    dock_drive:  trajectory -> the final verdict
 
 ``verify`` is also the verdict of any given pose (``mj.verify``, ``mj.prepare``).
 """
@@ -10,6 +11,7 @@
 from __future__ import annotations
 
 from functools import partial
+from typing import NamedTuple
 
 import jax
 import jax.numpy as jnp
@@ -40,24 +42,45 @@ POLISH_STARTS = 2
 DIFFERENCE = 1e-3
 
 
+class Found(NamedTuple):
+    """What the search hands the trajectory stage (``dock_search`` -> ``dock_drive``)."""
+
+    answer: Answer  # the judged docking pose, before its way there is known
+    chains: Answer  # the best other chain ends, judged (the alternatives)
+    steps: jax.Array  # () annealing steps taken
+    evaluations: jax.Array  # () objective evaluations of the annealing, polish and repair
+
+
 def dock_one(robot: Robot, static: Static, key, fld, p: Inputs) -> Answer:
-    """One docking problem, start to verdict: the pipeline as a chain of named stages."""
-    k_anneal, k_traj = jax.random.split(key)
+    """One docking problem, start to verdict: the pipeline as a chain of named stages. The
+    solver compiles its two halves as two programs (``batching``): one compiles while the
+    other traces."""
+    return dock_drive(robot, static, key, fld, p, dock_search(robot, static, key, fld, p))
+
+
+def dock_search(robot: Robot, static: Static, key, fld, p: Inputs) -> Found:
+    """The docking pose: anneal -> polish -> judge."""
+    k_anneal, _ = jax.random.split(key)
     fn, coarse_fn = scorers(robot, static, fld, p)
     res = anneal(robot, static, k_anneal, coarse_fn, coarse(fld, static.coarsen), p)
     q, polish_evals = polish(fn, res, p, static)
     answer, chains, repair_evals = judge(robot, static, fld, p, q, res)
-    drive = trajectory(robot, static, k_traj, fld, p, answer.q)
-    found, blocked_at = drive.floor.found, drive.floor.blocked_at
-    answer = with_verdict(answer._replace(path_found=found, blocked_at=blocked_at), p)
-    return answer._replace(
+    return Found(answer, chains, res.steps, res.evaluations + polish_evals + repair_evals)
+
+
+def dock_drive(robot: Robot, static: Static, key, fld, p: Inputs, found: Found) -> Answer:
+    """The way from the start to ``found``'s pose (``trajectory``) and the final verdict."""
+    _, k_traj = jax.random.split(key)
+    drive = trajectory(robot, static, k_traj, fld, p, found.answer.q)
+    answer = found.answer._replace(path_found=drive.floor.found, blocked_at=drive.floor.blocked_at)
+    return with_verdict(answer, p)._replace(
         trajectory=drive.waypoints,
         waypoint_clearance=drive.clearance,
         waypoint_inside=drive.inside,
         reached=drive.reached,
-        steps=res.steps,
-        evaluations=res.evaluations + polish_evals + repair_evals + drive.evaluations,
-        chains=chains,
+        steps=found.steps,
+        evaluations=found.evaluations + drive.evaluations,
+        chains=found.chains,
     )
 
 
