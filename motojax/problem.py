@@ -173,9 +173,12 @@ class SolverConfig:
     gradients: how the polish and the repair descend, and how the touch stage matches the
         keypoint's height on a robot without a lift: "differences", central (descents) and
         forward (height) differences, 2 dof + 1 and dof - 2 evaluations a step in one vmapped
-        call (the default: the program compiles the objective forward only, and the user's
-        terms need no derivatives), or "reverse", reverse-mode autodiff (one evaluation a step,
-        a larger program; compile_levers-cpu.json).
+        call (the program compiles the objective forward only, and the user's terms need no
+        derivatives), or "reverse", reverse-mode autodiff (one evaluation a step, a larger
+        program; compile_levers-cpu.json). None (the default): "differences" on a CPU, where
+        the compile is what a user waits for, "reverse" on an accelerator, where the solves
+        are (the polish and the repair of a pass of 1,024 took 4x and 2.3x as long with
+        differences on an H100: stages-gpu.json against stages-gpu-3795f91.json).
     collision_kernel: how the annealer's proposals (and ``mj.prepare``'s objective) compute the
         collision term: "jnp" (``kernels.costs.collision``) or "pallas", the fused kernel of
         ``kernels.pallas_collision`` (query-point transform, field read and hinge in one pass):
@@ -219,7 +222,7 @@ class SolverConfig:
     max_yaw_rate: float = 1.0
     max_joint_speed: float = 1.0
     fast_compile: bool = True
-    gradients: str = "differences"
+    gradients: str | None = None
     collision_kernel: str = "jnp"
 
     def __post_init__(self):
@@ -241,7 +244,7 @@ class SolverConfig:
         put("weights", _weights(self.weights))
         V.choice("search", self.search, ("touch", "box"))
         V.choice("collision_kernel", self.collision_kernel, ("jnp", "pallas"))
-        V.choice("gradients", self.gradients, ("differences", "reverse"))
+        V.choice("gradients", self.gradients, (None, "differences", "reverse"))
         if not isinstance(self.fast_compile, bool | np.bool_):
             raise ValueError(f"fast_compile must be True or False, got {self.fast_compile!r}")
         put("fast_compile", bool(self.fast_compile))

@@ -248,6 +248,22 @@ def test_fast_compile_passes_its_options_to_xla_and_still_docks(stretch, monkeyp
     assert build.compiler_options(fusion) is None
 
 
+def test_gradients_default_to_differences_on_a_cpu_and_reverse_mode_elsewhere(stretch, monkeypatch):
+    """SolverConfig(gradients=None), the default, compiles central differences on a CPU (the
+    smaller program) and reverse-mode gradients on an accelerator; a value given wins."""
+    from motojax.solver import build
+
+    def static(**kw):
+        return build.static_settings(stretch, mj.SolverConfig(**SMALL, **kw), None).gradients
+
+    assert mj.SolverConfig().gradients is None
+    assert (static(), static(gradients="reverse")) == ("differences", "reverse")
+    monkeypatch.setattr(jax, "default_backend", lambda: "gpu")
+    assert (static(), static(gradients="differences")) == ("reverse", "differences")
+    with pytest.raises(ValueError, match="gradients must be one of .*'forward'"):
+        mj.SolverConfig(gradients="forward")
+
+
 def test_a_gpu_records_loops_as_cuda_graphs_unless_xla_flags_say_otherwise(stretch, monkeypatch):
     """On a GPU the program compiles with XLA's default command types plus WHILE and
     CONDITIONAL, as one compile option that this XLA parses (its "+WHILE" form is refused

@@ -43,9 +43,15 @@ def static_settings(robot: Robot, config: SolverConfig, extra_terms) -> Static:
         search=config.search,
         lifts=touch.lifts(robot) if config.search == "touch" else (),
         fast_compile=config.fast_compile,
-        gradients=config.gradients,
+        gradients=config.gradients or default_gradients(),
         collision=config.collision_kernel,
     )
+
+
+def default_gradients() -> str:
+    """``SolverConfig(gradients=None)``: central differences on a CPU (a smaller program to
+    compile), reverse-mode on an accelerator (faster descents)."""
+    return "differences" if jax.default_backend() == "cpu" else "reverse"
 
 
 # XLA:CPU options of ``SolverConfig(fast_compile=True)``: the older loop emitter, in place of the
