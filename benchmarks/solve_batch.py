@@ -28,6 +28,11 @@ SWEEP_B = {"gpu": 1024, "cpu": 16}
 SWEEP_PER_PASS = {"gpu": (), "cpu": (16,)}  # GPU: measured, solve_batch-gpu.json at f1bf574
 
 
+# warm calls timed per batch size: a small batch's median needs more of them (a single solve on a
+# GPU is ~15 ms, of which the host's share varies from call to call)
+WARM, WARM_SMALL = 2, 10
+
+
 def _targets(n: int) -> tuple[mj.Scene, np.ndarray]:
     ps = common.procedural("counter_wall", 0)
     scene = mj.Scene.from_points(ps.points, voxel_size=0.02, bounds=common.BOUNDS)
@@ -37,12 +42,13 @@ def _targets(n: int) -> tuple[mj.Scene, np.ndarray]:
 
 
 def _time_batch(robot, scene, targets, config) -> dict:
-    """The first call (it compiles) and two warm calls: ``seconds`` is the wall time of a call
-    (what its caller waits: host preparation and results included), ``pass_seconds`` the
-    compiled program's run within it (``stats["seconds"]``)."""
+    """The first call (it compiles) and ``WARM`` warm calls (``WARM_SMALL`` for B <= 64):
+    ``seconds`` is the median wall time of a call (what its caller waits: host preparation and
+    results included), ``pass_seconds`` the compiled program's run within it
+    (``stats["seconds"]``)."""
     first = mj.solve_batch(robot, scene, targets, config=config, seed=0)
     wall, passes = [], []
-    for s in (1, 2):
+    for s in range(1, 1 + (WARM_SMALL if len(targets) <= 64 else WARM)):
         t0 = time.perf_counter()
         res = mj.solve_batch(robot, scene, targets, config=config, seed=s)
         wall.append(time.perf_counter() - t0)

@@ -7,8 +7,10 @@ included where the config has one), ``anneal_step`` (one annealing step of num_c
 proposals_per_chain proposals: the anneal's time at ``max_steps`` 1 and 5, differenced),
 ``polish`` (the two-step-size descent from the best chains), ``repair`` (``stages.judge``: the
 verdicts of the polished pose, of its repair and of the alternatives, and the repair's descent
-on the criteria), ``trajectory`` (Algorithm 1's waypoints) and ``total`` (the whole
-``dock_one``: the solver's two programs, ``dock_search`` and ``dock_drive``, in one). The shares are stage time over ``total``. B = 1 rows are
+on the criteria), ``trajectory`` (Algorithm 1's waypoints), ``total`` (the whole ``dock_one``
+in one program) and ``halves`` (the same chain as the solver runs it: its two programs,
+``dock_search`` then ``dock_drive``, one after the other; against ``total``, what compiling the
+halves apart costs a solve). The shares are stage time over ``total``. B = 1 rows are
 medians over ``ALONE`` problems solved one at a time (``share_max``: the largest of their
 shares), and the ``mj.solve`` row the median wall time of a warm ``mj.solve`` of each (what a
 user waits for: host work and retries included), each timed right after its stages; B > 1 rows
@@ -74,17 +76,23 @@ def stage_functions(robot, static, alone: bool) -> dict[str, Any]:
     def total(k, fld, p):
         return stages.dock_one(robot, static, k, fld, p)
 
+    def search(k, fld, p):  # the solver's two programs (``solver.batching``)
+        return stages.dock_search(robot, static, k, fld, p)
+
+    def drive(k, fld, p, found):
+        return stages.dock_drive(robot, static, k, fld, p, found)
+
     steps = {
         f"anneal_{n}": annealer(dataclasses.replace(static.anneal, max_steps=n, patience=10**6))
         for n in (1, 5)
     }
     fns = {"anneal": annealer(static.anneal), **steps, "polish": polish, "repair": repair}
-    fns |= {"trajectory": trajectory, "total": total}
+    fns |= {"trajectory": trajectory, "total": total, "search": search, "drive": drive}
     fns["verdict"] = verdict
 
     keyed = (0, None, 0)  # (key, field, problem): the field is shared by the batch
     axes = {"polish": (None, 0, 0), "repair": (None, 0, 0, 0), "verdict": (None, 0, 0, 0)}
-    axes["trajectory"] = (*keyed, 0)
+    axes["trajectory"] = axes["drive"] = (*keyed, 0)
 
     def batched(name, fn):
         return jax.jit(fn if alone else jax.vmap(fn, in_axes=axes.get(name, keyed)))
@@ -118,6 +126,10 @@ def measure(robot, config, static, fns, scene, targets, repeats: int) -> dict[st
     for name, a in args.items():
         fn = fns[name]
         seconds[name] = common.time_call(lambda fn=fn, a=a: fn(*a), repeats)["median_s"]
+    search, drive = fns["search"], fns["drive"]
+    seconds["halves"] = common.time_call(
+        lambda: drive(keys, fld, p, search(keys, fld, p)), repeats
+    )["median_s"]
     seconds["anneal_step"] = (seconds.pop("anneal_5") - seconds.pop("anneal_1")) / 4
     seconds["annealing_steps"] = float(np.mean(np.asarray(res.steps)))
     return seconds
@@ -140,7 +152,7 @@ def rows_of(config, b: int, runs: list[dict[str, float]]) -> list[dict[str, Any]
     batch of B) of its seconds, and its share of the median total."""
     median = {k: float(np.median([r[k] for r in runs])) for k in runs[0]}
     rows = []
-    for name in ("anneal", "anneal_step", "polish", "repair", "trajectory", "total"):
+    for name in ("anneal", "anneal_step", "polish", "repair", "trajectory", "total", "halves"):
         rows.append(
             {
                 "B": b,

@@ -178,13 +178,13 @@ class SolverConfig:
         program; compile_levers-cpu.json). None (the default): "differences" on a CPU, where
         the compile is what a user waits for, "reverse" on an accelerator, where the solves
         are (the polish and the repair of a pass of 1,024 took 4x and 2.3x as long with
-        differences on an H100: stages-gpu.json against stages-gpu-3795f91.json).
+        differences on an H100: stages-gpu-343aabb.json against stages-gpu.json).
     collision_kernel: how the annealer's proposals (and ``mj.prepare``'s objective) compute the
         collision term: "jnp" (``kernels.costs.collision``) or "pallas", the fused kernel of
         ``kernels.pallas_collision`` (query-point transform, field read and hinge in one pass):
         for large batches of ``mj.prepare``'s objective, 2.08x the jnp rate on an H100
         (benchmarks/results/throughput-gpu.json), but the solve itself is slower with it (a pass
-        of 1,024 problems in 0.683 s against 0.309 s on an H200, solve_batch-gpu.json), hence
+        of 1,024 problems in 0.683 s against 0.309 s on an H200, solve_batch-gpu-c787e6d.json), hence
         the default.
         Its derivatives are the jnp term's. Pallas compiles it for NVIDIA GPUs; elsewhere it
         runs interpreted, for tests only (slow). The verdict and the waypoints, small batches,
