@@ -184,8 +184,8 @@ class SolverConfig:
         ``kernels.pallas_collision`` (query-point transform, field read and hinge in one pass):
         for large batches of ``mj.prepare``'s objective, 2.08x the jnp rate on an H100
         (benchmarks/results/throughput-gpu.json), but the solve itself is slower with it (a pass
-        of 1,024 problems in 0.683 s against 0.309 s on an H200, solve_batch-gpu-c787e6d.json), hence
-        the default.
+        of 1,024 problems in 0.683 s against 0.309 s on an H200, solve_batch-gpu-c787e6d.json),
+        hence the default.
         Its derivatives are the jnp term's. Pallas compiles it for NVIDIA GPUs; elsewhere it
         runs interpreted, for tests only (slow). The verdict and the waypoints, small batches,
         keep the jnp term (each Pallas call site compiles a kernel of its own).

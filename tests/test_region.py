@@ -189,6 +189,24 @@ def test_floor_min_points():
     assert region.allowed([0.0, 0.0]) and not region.allowed([2.0, 2.0])
 
 
+def test_a_scene_floor_region_is_read_once_and_needs_enough_floor(monkeypatch):
+    """The default region of a scene (its observed floor, when the floor points cover
+    min_floor_area) is built once per scene: a second solve reuses it; a scene whose floor
+    covers less has none, for every area asked of it in turn."""
+    import motojax as mj
+    from motojax.solver import build
+
+    g = np.mgrid[0:2:0.04, 0:1.5:0.04].reshape(2, -1).T  # 3 m^2 of floor
+    table = np.random.default_rng(0).uniform([0.5, 0.5, 0.6], [1.2, 1.0, 0.8], (400, 3))
+    scene = mj.Scene.from_points(np.r_[np.c_[g, np.zeros(len(g))], table], voxel_size=0.05)
+    first = build.resolve_region(scene, None)
+    monkeypatch.setattr(BaseRegion, "from_floor", pytest.fail)  # must not be built again
+    assert build.resolve_region(scene, None) is first and first.allowed([1.0, 0.2])
+    assert build.resolve_region(scene, None, min_floor_area=4.0) is None  # 3 m^2 < 4 m^2
+    given = BaseRegion.from_polygons([[(0.0, 0.0), (1.0, 0.0), (1.0, 1.0), (0.0, 1.0)]])
+    assert build.resolve_region(scene, given) is given
+
+
 # ---------------------------------------------------------------------- footprint
 
 

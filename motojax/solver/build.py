@@ -200,11 +200,17 @@ def resolve_region(scene: Scene, region: Any, min_floor_area: float = 1.0):
     points (table feet) are not mistaken for a scanned floor; else none ("anywhere")."""
     if isinstance(region, BaseRegion):
         return region
-    if region is None and len(scene.floor_points):
+    if region is not None or not len(scene.floor_points):
+        return None
+    floors = _FLOORS.setdefault(scene, {})  # a Scene does not change: read its floor once
+    if min_floor_area not in floors:
         cells = np.unique(np.floor(scene.floor_points[:, :2] / 0.05).astype(np.int64), axis=0)
-        if len(cells) * 0.05**2 >= min_floor_area:
-            return BaseRegion.from_floor(scene.floor_points)
-    return None
+        scanned = len(cells) * 0.05**2 >= min_floor_area
+        floors[min_floor_area] = BaseRegion.from_floor(scene.floor_points) if scanned else None
+    return floors[min_floor_area]
+
+
+_FLOORS: weakref.WeakKeyDictionary = weakref.WeakKeyDictionary()  # scene -> {area: region}
 
 
 def region_field(region: BaseRegion | None, fld: field_lib.Field) -> region_lib.RegionField:
@@ -335,7 +341,6 @@ def _padded_slice(values, start, shape: tuple[int, int, int], far) -> jax.Array:
 def fields(robot, scene, targets, config):
     """One field cut to a window around every target (``scene`` a Scene), or one window per
     target, all of one shape (``scene`` a sequence of Scenes, many worlds)."""
-    boxes = [_extent(robot, config, [t]) for t in targets]
     if isinstance(scene, Scene):
         box = _extent(robot, config, targets)
         return _cut(scene, box, _window_shape(robot, config, _voxel(scene), box))
@@ -348,6 +353,7 @@ def fields(robot, scene, targets, config):
     voxels = {_voxel(s) for s in scenes_}
     if len(voxels) > 1:
         raise ValueError(f"the scenes of one batch must share a voxel_size, got {sorted(voxels)}")
+    boxes = [_extent(robot, config, [t]) for t in targets]
     shapes = [
         _window_shape(robot, config, _voxel(s), b) for s, b in zip(scenes_, boxes, strict=True)
     ]
