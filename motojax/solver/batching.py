@@ -85,7 +85,6 @@ def search_many(robot: Robot, static: Static, seeds, fld, problems: Inputs) -> F
     return each(stages.dock_search, robot, static, seeds, fld, problems)
 
 
-@partial(jax.jit, static_argnames=("robot", "static"))
 def drive_many(robot: Robot, static: Static, seeds, fld, problems: Inputs, found: Found):
     """``stages.dock_drive`` of a batch (``each``), from ``search_many``'s answers."""
     return each(stages.dock_drive, robot, static, seeds, fld, problems, found)
@@ -107,14 +106,17 @@ class Program:
         parts = [half.memory_analysis() for half in (self.search, self.drive)]
         if any(m is None for m in parts):
             return None
-        return max(parts, key=lambda m: m.temp_size_in_bytes + m.argument_size_in_bytes)
+        return max(parts, key=lambda m: sum(_sizes(m)))
 
 
 def programs(rows):
     """``_cache.compile_programs``'s list for the docking program: the search, its answers
     placed as ``rows`` (the seeds' sharding: every answer has the batch axis first), and the
-    drive, lowered at those answers' shapes while the search compiles."""
-    search = jax.jit(search_many, static_argnames=("robot", "static"), out_shardings=rows)
+    drive, lowered at those answers' shapes and placement while the search compiles (so the
+    compiled drive takes the search's answers as they come)."""
+    static = ("robot", "static")
+    search = jax.jit(search_many, static_argnames=static, out_shardings=rows)
+    drive = jax.jit(drive_many, static_argnames=static)
 
     def answers(lowered):
         specs = lowered[0].out_info
@@ -122,7 +124,7 @@ def programs(rows):
             jax.tree.map(lambda s: jax.ShapeDtypeStruct(s.shape, s.dtype, sharding=rows), specs),
         )
 
-    return [(search, None), (drive_many, answers)]
+    return [(search, None), (drive, answers)]
 
 
 def batch_bucket(n: int) -> int:
@@ -403,10 +405,15 @@ def _need(fn) -> int | None:
         mem = fn.memory_analysis()
     except (AttributeError, NotImplementedError, TypeError):
         return None
-    need = mem.temp_size_in_bytes + mem.argument_size_in_bytes + mem.output_size_in_bytes
+    need = sum(_sizes(mem))
     with contextlib.suppress(TypeError):  # an object without weak references is asked again
         _NEEDS[fn] = need
     return need
+
+
+def _sizes(mem) -> tuple[int, int, int]:
+    """The temporary, argument and output bytes of an XLA memory analysis."""
+    return mem.temp_size_in_bytes, mem.argument_size_in_bytes, mem.output_size_in_bytes
 
 
 def fitting(fn, size: int, stats: dict | None = None) -> tuple[int, float, float] | None:
