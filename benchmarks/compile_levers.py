@@ -8,10 +8,12 @@ older loop emitter); reverse-mode gradients (``gradients="reverse"``), XLA's MLI
 emitters (``fast_compile=False``) and both (the defaults until 2026-12-22); the polish, the
 repair or both off (``polish_steps=0``, ``repair_steps=0``: other answers); LLVM at -O1 and
 -O0, and without its expensive passes (``XLA_FLAGS``). Each row, from its fastest run (load
-only adds to a compile; the median beside it): the compile's wall seconds, split into tracing
-and lowering (Python, one core) and XLA's compile, the process's CPU seconds over it (all
-threads), and, after it, the median warm solve and the answers of four problems (feasible
-count, mean cost): what each lever costs the solves.
+only adds to a compile; the median beside it): the compile's wall seconds; of them, tracing
+and lowering (``lower_seconds``: Python, one core, until the last of the program's two halves
+is lowered, while the first compiles in its own thread); XLA's compiles of the halves, summed
+(``xla_seconds``: more than the wall seconds left where the halves overlap); the process's CPU
+seconds over it (all threads), and, after it, the median warm solve and the answers of four
+problems (feasible count, mean cost): what each lever costs the solves.
 
     python -m benchmarks.compile_levers [--quick] [--out DIR]
 """
@@ -48,18 +50,23 @@ import numpy as np
 import motojax as mj
 from motojax import _cache
 
-marks = {}
-compile_ = _cache._compile
+marks = {"xla": []}
+compile_, programs_ = _cache._compile, _cache.compile_programs
 
 
-def timed(lowered, options):  # the program's XLA compile, apart from its tracing and lowering
+def started(*args, **kwargs):
+    marks["start"] = time.perf_counter()
+    return programs_(*args, **kwargs)
+
+
+def timed(lowered, options):  # a half's XLA compile, in its thread, apart from its lowering
     t0 = time.perf_counter()
     out = compile_(lowered, options)
-    marks["xla"] = time.perf_counter() - t0
+    marks["xla"].append((t0, time.perf_counter()))
     return out
 
 
-_cache._compile = timed
+_cache._compile, _cache.compile_programs = timed, started
 fields, quick, problems = json.loads(sys.argv[1]), sys.argv[2] == "1", int(sys.argv[3])
 budget = dict(num_chains=16, proposals_per_chain=32, max_steps=10) if quick else {}
 config = mj.SolverConfig(**budget, **fields)
@@ -77,7 +84,9 @@ for i, t in enumerate(targets):
     warm.append(time.perf_counter() - t0)
 seconds = first.stats["compile_seconds"]
 print(json.dumps({
-    "seconds": seconds, "lower_seconds": seconds - marks["xla"], "xla_seconds": marks["xla"],
+    "seconds": seconds,
+    "lower_seconds": max(t0 for t0, _ in marks["xla"]) - marks["start"],
+    "xla_seconds": sum(t1 - t0 for t0, t1 in marks["xla"]),
     "cpu_seconds": cpu, "warm_solve_seconds": float(np.median(warm)),
     "feasible": int(sum(r.feasible for r in answers)),
     "mean_cost": float(np.mean([r.cost for r in answers])),
