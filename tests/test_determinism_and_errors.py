@@ -647,3 +647,25 @@ def test_a_batch_too_large_for_the_device_is_refused_clearly():
     for _ in range(3):
         assert batching.fitting(program, 1024, {"bytes_limit": 2 << 30})[0] == 512
     assert Program.asked == 1
+
+
+def test_the_docking_program_needs_the_memory_of_its_larger_half():
+    """The memory check of the two-program solver asks for its larger half (the search's
+    answers are the drive's arguments), outputs counted; none is known if either half has none."""
+    from types import SimpleNamespace
+
+    def half(temp, args, out):
+        mem = SimpleNamespace(
+            temp_size_in_bytes=temp, argument_size_in_bytes=args, output_size_in_bytes=out
+        )
+        return SimpleNamespace(memory_analysis=lambda: mem)
+
+    search, drive = half(3 << 30, 0, 0), half(2 << 30, 1 << 30, 1 << 30)  # 3 GiB and 4 GiB
+    program = batching.Program(search, drive)
+    assert batching.fitting(program, 1024, {"bytes_limit": 2 << 30, "bytes_in_use": 0}) == (
+        512,
+        4.0,
+        2.0,
+    )
+    blind = batching.Program(search, SimpleNamespace(memory_analysis=lambda: None))
+    assert blind.memory_analysis() is None
